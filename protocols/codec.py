@@ -80,6 +80,54 @@ _FLOATS = {name: _float_fields(c) for name, c in MSG_CLASSES.items()}
 
 def check_values(msg: Any) -> str | None:
     """Return why a decoded message's values are unacceptable, or None when they are fine."""
+    chk = _CHECKS.get(msg.msgname)
+    if chk is None:
+        chk = _CHECKS[msg.msgname] = _compile_check(msg.msgname)
+    return chk(msg)
+
+
+def _compile_check(name: str) -> Any:
+    """A screen for one message type generated from the tables above: it passes a message only
+    when every value is certainly fine (sum of all floats finite, each range held, quaternion
+    norms well inside 1 +- 0.1); anything else goes to `_check_values`, which words the reason
+    (so the verdicts and texts are `_check_values`'s exactly). Not in the paper: speed only."""
+    cls = MSG_CLASSES.get(name)
+    if cls is None:
+        return _check_values
+    n_by_name = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    terms = [f"sum(m.{f})" if n_by_name[f] else f"m.{f}" for f in _FLOATS.get(name, ())]
+    conds = []
+    if terms:
+        conds.append(f"isfinite({' + '.join(terms)})")
+    for f, (lo, hi) in _RANGES.get(name, {}).items():
+        if n_by_name[f]:
+            conds.append(f"{lo!r} <= min(m.{f}) and max(m.{f}) <= {hi!r}")
+        else:
+            conds.append(f"{lo!r} <= m.{f} <= {hi!r}")
+    for f in _QUATS.get(name, ()):
+        conds.append(f"0.82 <= (q := m.{f})[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] <= 1.2"
+                     if n_by_name[f] == 4 else f"0.82 <= sum(x * x for x in m.{f}) <= 1.2")
+    fs = _QUAT_SCALARS.get(name)
+    if fs is not None:
+        conds.append("0.82 <= " + " + ".join(f"m.{f} * m.{f}" for f in fs) + " <= 1.2")
+    if not conds:
+        return _no_check
+    src = "def chk(m):\n    if " + " and ".join(f"({c})" for c in conds) + ":\n        return None\n" \
+          "    return slow(m)\n"
+    ns: dict[str, Any] = {"isfinite": math.isfinite, "slow": _check_values}
+    exec(compile(src, f"<geol1 check {name}>", "exec"), ns)
+    return ns["chk"]
+
+
+def _no_check(msg: Any) -> None:
+    return None
+
+
+_CHECKS: dict[str, Any] = {}
+
+
+def _check_values(msg: Any) -> str | None:
+    """`check_values`, element by element (the reference; words the first failure)."""
     name = msg.msgname
     nan_ok = _NAN_OK.get(name, ())
     for f in _FLOATS.get(name, ()):
@@ -181,6 +229,123 @@ def signing_timestamp(t_unix: float | None = None) -> int:
     return int((t - SIGNING_EPOCH) * 100_000)
 
 
+# ---- fast paths -----------------------------------------------------------------------------
+# not in pymavlink: a per-message decoder/encoder compiled once per message id. They produce the
+# very objects and bytes pymavlink's `MAVLink.decode` / `msg.pack` do (same class, same instance
+# attributes in the same order, same header, same frame bytes; tests/protocols compare the two over
+# every dialect message), for the common case only: an unsigned frame, a codec without a signing
+# key, a good CRC. Everything else (signed frames, signing codecs, a CRC mismatch, whose exact
+# error text the stats keep) goes through pymavlink as before.
+_H = dialect.MAVLink_header
+_HDR = struct.Struct("<BBBBBBBHB")
+try:
+    import fastcrc as _fastcrc
+
+    _crc16 = _fastcrc.crc16.mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is a pymavlink extra we depend on
+
+    def _crc16(data: Any, crc: int = 0xFFFF) -> int:
+        c = dialect._x25crc_slow()  # type: ignore[attr-defined]
+        c.crc = crc
+        c.accumulate(bytes(data))
+        return c.crc
+
+
+def _compile_msg(cls: type) -> tuple[Any, Any]:
+    """(decode(buf, n, mlen, seq, sysid, compid) -> message | None, payload(msg) -> bytes) of
+    one message class, generated from its pymavlink layout (`orders`, `lengths`, `unpacker`)."""
+    unpacker = cls.unpacker
+    csize = unpacker.size
+    zero = unpacker.unpack(bytes(csize))
+    # pymavlink's decode: field i (XML order) is t[tip] or the list t[tip:tip+L], bytes rstripped
+    exprs = []
+    for order in cls.orders:
+        L = cls.lengths[order]
+        tip = sum(cls.lengths[:order])
+        if L == 1 or isinstance(zero[tip], bytes):
+            exprs.append(f"t[{tip}].rstrip(b'\\x00')" if isinstance(zero[tip], bytes) else f"t[{tip}]")
+        else:
+            exprs.append("[" + ", ".join(f"t[{j}]" for j in range(tip, tip + L)) + "]")
+    extra = bytes([cls.crc_extra])
+    src = f"""
+def decode(buf, n, mlen, seq, sysid, compid):
+    _crc = buf[n - 2] | (buf[n - 1] << 8)
+    if crc16(extra, crc16(buf[1:n - 2])) != _crc:
+        return None
+    if mlen >= {csize}:
+        t = unpack_from(buf, 10)
+    else:
+        t = unpack(bytes(buf[10:10 + mlen]) + ZPAD[:{csize} - mlen])
+    # pymavlink's own constructor (CPython 3.11 keeps its attributes inline: cheaper than a dict)
+    m = cls({', '.join(exprs)})
+    m._msgbuf = buf
+    m._payload = buf[6:n - 2]
+    m._crc = _crc
+    m._header = H({cls.id}, 0, 0, mlen, seq, sysid, compid)
+    return m
+"""
+    ns = {"crc16": _crc16, "extra": extra, "unpack_from": unpacker.unpack_from, "unpack": unpacker.unpack,
+          "ZPAD": bytes(csize), "H": _H, "cls": cls}
+    exec(compile(src, f"<geol1 fast decode {cls.msgname}>", "exec"), ns)
+    # pymavlink's generated pack(): wire order, arrays element by element, char arrays whole
+    # from the raw bytes the constructor keeps (`_<name>_raw`; the attribute is the decoded str)
+    proto = cls(*_zero_args(cls, zero))
+    args = []
+    n_by_name = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    t_by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
+    for f in cls.ordered_fieldnames:
+        L = n_by_name[f]
+        if L and t_by_name[f] != "char":
+            args += [f"m.{f}[{j}]" for j in range(L)]
+        elif t_by_name[f] == "char" and hasattr(proto, f"_{f}_raw"):
+            args.append(f"m._{f}_raw")
+        else:
+            args.append(f"m.{f}")
+    psrc = f"def payload(m):\n    return pack({', '.join(args)})\n"
+    pns = {"pack": unpacker.pack}
+    exec(compile(psrc, f"<geol1 fast payload {cls.msgname}>", "exec"), pns)
+    return ns["decode"], pns["payload"]
+
+
+def _zero_args(cls: type, zero: tuple[Any, ...]) -> list[Any]:
+    out = []
+    for order in cls.orders:
+        L = cls.lengths[order]
+        tip = sum(cls.lengths[:order])
+        out.append(zero[tip] if L == 1 or isinstance(zero[tip], bytes) else list(zero[tip:tip + L]))
+    return out
+
+
+_FAST: dict[int, tuple[Any, Any]] = {}
+_EXTRA = [bytes((i,)) for i in range(256)]
+_IGNORE_CRC = bool(dialect.MAVLINK_IGNORE_CRC)  # MAV_IGNORE_CRC set: pymavlink's path only
+
+
+def _fast(msg_id: int) -> tuple[Any, Any]:
+    f = _FAST.get(msg_id)
+    if f is None:
+        f = _FAST[msg_id] = _compile_msg(MSG_IDS[msg_id])
+    return f
+
+
+def _encode_fast(msg: Any, seq: int, sysid: int, compid: int) -> bytes:
+    """pymavlink's `msg.pack(mav)` for an unsigned MAVLink 2 frame, incl. its side effects on
+    `msg` (`_payload`, `_header`, `_msgbuf`, `_crc`)."""
+    payload = _fast(msg.id)[1](msg)
+    # MAVLink 2 trailing-zero truncation, as pymavlink's loop: strip zeros but keep one byte
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    plen = len(payload)
+    mid = msg.id
+    body = _HDR.pack(253, plen, 0, 0, seq, sysid, compid, mid & 0xFFFF, mid >> 16) + payload
+    crc = _crc16(_EXTRA[msg.crc_extra], _crc16(body[1:]))
+    frame = body + crc.to_bytes(2, "little")
+    msg._payload = payload
+    msg._header = _H(mid, 0, 0, plen, seq, sysid, compid)
+    msg._msgbuf = bytearray(frame)
+    msg._crc = crc
+    return frame
+
+
 # ---- codec --------------------------------------------------------------------------------
 _TS = struct.Struct("<IH")
 
@@ -210,6 +375,8 @@ class Codec:
         self._signed_ids = frozenset(MSG_CLASSES[n].id for n in signed_msgs)
         self._frame_signed = False
         self.signing = key is not None
+        # the compiled fast paths (unsigned traffic of a codec without a key); False: pymavlink only
+        self._fast = not self.signing and not _IGNORE_CRC
         if key is not None:
             s = self._mav.signing
             s.secret_key = key.secret
@@ -256,8 +423,13 @@ class Codec:
     def encode(self, msg: Any) -> bytes:
         """Pack one message into a MAVLink 2 frame (signed if it is in `signed_msgs`)."""
         with self._lock:
-            self._mav.signing.sign_outgoing = self.signing and msg.id in self._signed_ids
-            frame = bytes(msg.pack(self._mav))
+            sign = self.signing and msg.id in self._signed_ids
+            self._mav.signing.sign_outgoing = sign
+            if not sign and self._fast and type(msg) is MSG_IDS.get(msg.id):
+                mav = self._mav
+                frame = _encode_fast(msg, mav.seq, mav.srcSystem, mav.srcComponent)
+            else:
+                frame = bytes(msg.pack(self._mav))
             # pymavlink advances the header sequence in MAVLink.send(), which we bypass: advance it
             # here so receivers can count gaps (MAVLink 2 seq, mod 256)
             self._mav.seq = (self._mav.seq + 1) % 256
@@ -298,6 +470,14 @@ class Codec:
         msg_id = buf[7] | (buf[8] << 8) | (buf[9] << 16)
         if msg_id not in MSG_IDS:
             return None, "unknown_id", f"id {msg_id}"
+        if not signed and self._fast:
+            msg = _fast(msg_id)[0](buf, n, buf[1], buf[4], buf[5], buf[6])
+            if msg is not None:  # else a CRC mismatch: pymavlink below words the error
+                if self.validate:
+                    why = check_values(msg)
+                    if why is not None:
+                        return None, "invalid", why
+                return msg, "", ""
         with self._lock:
             s = self._mav.signing
             snap = None

@@ -1,0 +1,173 @@
+"""The codec's compiled fast paths against pymavlink's own code, over every dialect message.
+
+A codec with `_fast = False` is the reference (pymavlink's `MAVLink.decode` and `msg.pack`); the
+default codec must give the same frames, the same message objects (class, every instance attribute
+in the same order, header included), the same verdicts and the same counted reasons and texts.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from geol1.protocols import mavlink_geol1 as dialect
+from geol1.protocols.codec import MSG_CLASSES, Codec, SigningKey, _check_values, check_values, field_specs
+
+CLASSES = sorted(MSG_CLASSES.values(), key=lambda c: c.id)
+HYP = settings(deadline=None, derandomize=True, database=None, max_examples=400,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+_INT = {"int8_t": (-2**7, 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-2**15, 2**15 - 1),
+        "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+        "int64_t": (-2**63, 2**63 - 1), "uint64_t": (0, 2**64 - 1)}
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def _value(rng: random.Random, ftype: str, special: bool) -> object:
+    if ftype in _INT:
+        lo, hi = _INT[ftype]
+        return rng.choice([0, lo, hi, rng.randint(lo, hi)])
+    if ftype in ("float", "double"):
+        pool = [0.0, -0.0, 1.0, rng.uniform(-1e3, 1e3), rng.uniform(-1.5, 1.5)]
+        if special:
+            pool += [math.nan, math.inf, -math.inf, 3e38]
+        x = rng.choice(pool)
+        return _f32(x) if ftype == "float" else x
+    raise AssertionError(ftype)
+
+
+def random_msg(cls: type, rng: random.Random, *, zeros: float = 0.3, special: bool = True) -> object:
+    """A message of `cls` with random values (many zeros, so MAVLink 2 truncation happens)."""
+    args = {}
+    for name, ftype, n in field_specs(cls):
+        if ftype == "char":
+            k = rng.randint(0, n or 1)
+            args[name] = bytes(rng.choice([0, 65, 97, 255, rng.randint(1, 255)]) for _ in range(k))
+        elif n:
+            args[name] = [0 if rng.random() < zeros else _value(rng, ftype, special) for _ in range(n)]
+        else:
+            args[name] = 0 if rng.random() < zeros else _value(rng, ftype, special)
+    return cls(**args)
+
+
+def _norm(v: object) -> object:
+    """Comparable form of an attribute value (NaN-safe, headers by their fields, types kept)."""
+    if isinstance(v, dialect.MAVLink_header):
+        return ("header", tuple(vars(v).items()))
+    if isinstance(v, float):
+        return ("f", struct.pack("<d", v))
+    if isinstance(v, list):
+        return ("list", tuple(_norm(x) for x in v))
+    return (type(v).__name__, v)
+
+
+def state(m: object) -> list[tuple[str, object]]:
+    return [(k, _norm(v)) for k, v in vars(m).items()] + [("class", type(m).__name__)]
+
+
+def _pair(sysid: int = 7, compid: int = 3, **kw) -> tuple[Codec, Codec]:
+    fast, ref = Codec(sysid, compid, **kw), Codec(sysid, compid, **kw)
+    ref._fast = False
+    return fast, ref
+
+
+def _stats(c: Codec) -> dict:
+    return c.stats.as_dict()
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_encode_and_decode_match_pymavlink_for_every_message(cls):
+    enc_f, enc_r = _pair()
+    dec_f, dec_r = _pair(validate=False)
+    val_f, val_r = _pair(2, 2)
+    for i in range(12):
+        z = 1.0 if i == 0 else 0.3  # the all-zero message first (a one-byte payload)
+        m = random_msg(cls, random.Random(cls.id * 100 + i), zeros=z)
+        m2 = random_msg(cls, random.Random(cls.id * 100 + i), zeros=z)  # the same, for pymavlink
+        ff, fr = enc_f.encode(m), enc_r.encode(m2)
+        assert ff == fr and type(ff) is bytes
+        assert state(m) == state(m2)  # pack's side effects on the message too (_header, _msgbuf, ...)
+        a, b = dec_f.classify(ff), dec_r.classify(fr)
+        assert a[1:] == b[1:] and a[0] is not None
+        assert state(a[0]) == state(b[0])
+        assert val_f.classify(ff)[1:] == val_r.classify(fr)[1:]
+        pf, pr = val_f.decode(ff), val_r.decode(fr)
+        assert (pf is None) == (pr is None) and (pf is None or state(pf) == state(pr))
+    assert _stats(val_f) == _stats(val_r)
+
+
+def _reframe(frame: bytes, payload: bytes, crc_extra: int, *, bad_crc: bool = False) -> bytes:
+    """The frame with another payload (length byte and CRC recomputed)."""
+    head = bytearray(frame[:10])
+    head[1] = len(payload)
+    body = bytes(head) + payload
+    crc = dialect.x25crc(body[1:])
+    crc.accumulate(bytes([crc_extra]))
+    c = crc.crc ^ (0x5A5A if bad_crc else 0)
+    return body + struct.pack("<H", c)
+
+
+@given(data=st.data())
+@HYP
+def test_truncated_extended_and_corrupt_payloads_match_pymavlink(data):
+    cls = data.draw(st.sampled_from(CLASSES))
+    rng = random.Random(data.draw(st.integers(0, 2**32)))
+    src = Codec(9, 4, validate=False)
+    frame = src.encode(random_msg(cls, rng, zeros=0.1))
+    full = cls.unpacker.size
+    plen = data.draw(st.integers(1, min(255, full + 8)))
+    payload = (frame[10:-2] + bytes(rng.randint(0, 255) for _ in range(full + 8)))[:plen]
+    f = _reframe(frame, payload, cls.crc_extra, bad_crc=data.draw(st.booleans()))
+    for validate in (False, True):
+        fast, ref = _pair(validate=validate)
+        a, b = fast.classify(f), ref.classify(f)
+        assert a[1:] == b[1:]
+        assert (a[0] is None) == (b[0] is None)
+        if a[0] is not None:
+            assert state(a[0]) == state(b[0])
+        fast.decode(f), ref.decode(f)
+        assert _stats(fast) == _stats(ref)
+
+
+def test_signed_frames_and_signing_codecs_keep_pymavlink_behaviour():
+    key = SigningKey(bytes(range(32)))
+    gcs = Codec(255, 190, key=key)
+    cmd = gcs.pack("COMMAND_LONG", target_system=1, target_component=1, command=400, param1=1.0)
+    hb = gcs.pack("HEARTBEAT", type=2)
+    assert cmd[2] & 1 and not hb[2] & 1
+    # a keyless codec decodes a signed frame as pymavlink does (through pymavlink)
+    fast, ref = _pair(validate=False)
+    assert state(fast.decode(cmd)) == state(ref.decode(cmd))
+    # a keyed codec: signed accepted once (replay rejected), unsigned telemetry accepted
+    veh = Codec(1, 1, key=key)
+    assert veh.decode(cmd) is not None and veh.decode(cmd) is None and veh.stats.replayed == 1
+    assert veh.decode(hb) is not None
+    assert veh.decode(Codec(255, 190).pack("COMMAND_LONG", command=400)) is None and veh.stats.unsigned == 1
+
+
+@given(data=st.data())
+@HYP
+def test_check_values_screen_agrees_with_the_element_by_element_check(data):
+    names = ["HIL_ACTUATOR_CONTROLS", "SET_ATTITUDE_TARGET", "HIL_SENSOR", "GEOL1_THRUST_SETPOINT",
+             "ATT_POS_MOCAP", "HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETRY", "ATTITUDE_QUATERNION",
+             "COMMAND_LONG", "HEARTBEAT", "LOCAL_POSITION_NED"]
+    cls = MSG_CLASSES[data.draw(st.sampled_from(names))]
+    rng = random.Random(data.draw(st.integers(0, 2**32)))
+    m = random_msg(cls, rng, zeros=data.draw(st.sampled_from([0.0, 0.5, 1.0])),
+                   special=data.draw(st.booleans()))
+    # quaternions near the 1 +- 0.1 norm bounds, the ranges' edges
+    scale = data.draw(st.sampled_from([1.0, 0.9, 1.1, 0.8999999, 1.1000001, 0.905, 1.095]))
+    for f, ftype, n in field_specs(cls):
+        if n == 4 and ftype == "float" and f.startswith("q"):
+            q = [rng.uniform(-1, 1) for _ in range(4)]
+            s = math.sqrt(sum(x * x for x in q)) or 1.0
+            setattr(m, f, [x / s * scale for x in q])
+    assert check_values(m) == _check_values(m)
