@@ -23,18 +23,25 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import dataclass, field
+from math import isfinite
 from typing import Any
 
 import numpy as np
 
 from geol1.config import from_dict, positive, require
-from geol1.so3 import R_to_quat_fast
+from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
 
 DT = 1e-3
 PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_LAND = 21
+_ZERO21 = [0.0] * 21
+
+
+def _clip4(a: float) -> float:
+    """The setpoint's dOmega_d bound (+-1e4 rad/s^2, as np.clip)."""
+    return -1e4 if a < -1e4 else (1e4 if a > 1e4 else a)
 
 
 @dataclass(frozen=True)
@@ -70,6 +77,7 @@ class GroundNode:
     def __init__(self, bus: Any, cfg: GroundConfig, vehicle: Vehicle, *, lockstep: bool, duration: float,
                  link: Any = None, recorder: Any = None) -> None:
         from geol1.ground import position as pos
+        from geol1.ground import position_fast as pf
         from geol1.ground import velocity_filter as vf
         from geol1.ground.trajectories import trajectory_from_dict
         from geol1.protocols import mavlink_geol1 as dialect
@@ -83,9 +91,10 @@ class GroundNode:
         self.rec = recorder
         self.t_now = 0.0
         self.M = dialect
-        self.pos, self.vf = pos, vf
+        self.pos, self.vf, self.pf = pos, vf, pf
         self.traj = trajectory_from_dict(cfg.trajectory, "ground.trajectory")
         self.gains = pos.gains_from_dict(cfg.position, "ground.position")
+        self.pc = pf.compile_gains(self.gains, vehicle, cfg.period * DT)
         self.fcfg = vf.config_from_dict(cfg.velocity_filter, "ground.velocity_filter")
         self.node = Node(bus, Codec(system_id=255, component_id=191))  # telemetry, start-up
         self.ctl_codec = Codec(system_id=255, component_id=190)  # onboard-bound, numbered frames
@@ -103,7 +112,7 @@ class GroundNode:
             if lockstep:
                 s.sub.clock = self._sim_clock
             self.rx_subs.append(s)
-        self.fs = vf.filter_init()
+        self.fs = vf.entries_from(vf.filter_init())
         self.ps: Any = None
         self.sp_seq = 0
         self.armed_sent = False
@@ -116,7 +125,7 @@ class GroundNode:
         self.j = -1
         self.t_now = 0.0
         self.done = False
-        self.last_mocap: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.last_mocap: tuple[int, list, tuple] | None = None  # (time_usec, q, x) floats
         self.exec_s: list[float] = []
         self.keys = {n: bus.key(n) for n in ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT",
                                               "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
@@ -182,10 +191,10 @@ class GroundNode:
         t0 = time.perf_counter()
         self.t_now = j * DT
         us = int(m.time_usec)
-        x = np.array([m.x, m.y, m.z])
         if self.last_mocap is None or us > self.last_mocap[0]:
-            self.last_mocap = (us, np.asarray(m.q, dtype=float), x)
-            self.fs, _ = self.vf.filter_step(self.fs, us * 1e-6, x, self.fcfg)
+            x = (float(m.x), float(m.y), float(m.z))
+            self.last_mocap = (us, [float(a) for a in m.q], x)
+            self.fs = self.vf.filter_step_fast(self.fs, us * 1e-6, x, self.fcfg)[0]
         for sub in self.rx_subs:
             for msg in sub.drain():
                 if msg.msgname == "STATUSTEXT":
@@ -204,21 +213,23 @@ class GroundNode:
         return True
 
     def _control(self, j: int) -> None:
+        """One 125 Hz tick on the float paths (ground.position_fast, velocity_filter's and the
+        trajectories' float twins; each tested equal to its readable function)."""
         t = j * DT
-        M, pos = self.M, self.pos
-        ref = self.traj.ref(t)
-        if not self.fs.initialised:
+        M, pf = self.M, self.pf
+        ref = self.traj.ref_entries(t)
+        fs = self.fs
+        if not fs.initialised:
             return
-        x, v = (self.vf.filter_predict(self.fs, t) if self.cfg.latency_compensation
-                else (self.fs.x.copy(), self.fs.v.copy()))
-        meas = pos.PositionMeas(x=x, v=v)
+        x, v = self.vf.filter_predict_fast(fs, t) if self.cfg.latency_compensation else (fs.x, fs.v)
         if self.ps is None:
-            self.ps = pos.position_init(meas, self.gains)
-        self.ps, sp, ptel = pos.position_step(self.ps, meas, ref, self.gains, self.vehicle, self.cfg.period * DT)
+            meas = self.pos.PositionMeas(x=np.array(x), v=np.array(v))
+            self.ps = pf.state_from(self.pos.position_init(meas, self.gains))
+        self.ps, sp = pf.step(self.ps, x, v, ref, self.pc, self.cfg.period * DT)
+        xd, vd, ad = ref.x_d, ref.v_d, ref.a_d
         self._pub_tel(M.MAVLink_position_target_local_ned_message(
-            j, 1, 0, *(float(a) for a in ref.x_d), *(float(a) for a in ref.v_d), *(float(a) for a in ref.a_d),
-            float(ref.psi), float(ref.psi_dot)), t)
-        self._pub_tel(M.MAVLink_local_position_ned_message(j, *(float(a) for a in x), *(float(a) for a in v)), t)
+            j, 1, 0, xd[0], xd[1], xd[2], vd[0], vd[1], vd[2], ad[0], ad[1], ad[2], ref.psi, ref.psi_dot), t)
+        self._pub_tel(M.MAVLink_local_position_ned_message(j, x[0], x[1], x[2], v[0], v[1], v[2]), t)
         if not self.onboard_alive:
             return
         if self.cfg.arm_at >= 0 and not self.armed_sent and t >= self.cfg.arm_at:
@@ -229,16 +240,15 @@ class GroundNode:
             self.land_sent = True
         if self.cfg.forward_mocap and self.last_mocap is not None:
             us, q, xm = self.last_mocap
-            self._pub_ctl(M.MAVLink_att_pos_mocap_message(us, [float(a) for a in q], float(xm[0]), float(xm[1]),
-                                                          float(xm[2]), [0.0] * 21), t)
-        F = np.asarray(sp.F, dtype=float)
-        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(sp.Omega_d)) and np.all(np.isfinite(sp.dOmega_d))):
+            self._pub_ctl(M.MAVLink_att_pos_mocap_message(us, q, xm[0], xm[1], xm[2], _ZERO21), t)
+        F, Om, dOm = sp.F, sp.Omega_d, sp.dOmega_d
+        if not isfinite(F[0] + F[1] + F[2] + Om[0] + Om[1] + Om[2] + dOm[0] + dOm[1] + dOm[2]) and not all(
+                isfinite(a) for a in (*F, *Om, *dOm)):
             self.events.append(f"{t:.3f} non-finite setpoint not sent")
             return
-        q_d = R_to_quat_fast(np.asarray(sp.R_d))
         self._pub_ctl(M.MAVLink_geol1_thrust_setpoint_message(
-            j * 1000, self.sp_seq, [float(a) for a in F], float(sp.psi), [float(a) for a in sp.Omega_d],
-            [float(a) for a in np.clip(sp.dOmega_d, -1e4, 1e4)], [float(a) for a in q_d], 1, 1), t)
+            j * 1000, self.sp_seq, list(F), sp.psi, list(Om), [_clip4(a) for a in dOm],
+            list(quat_from_entries(*sp.R_d)), 1, 1), t)
         self.sp_seq += 1
 
     def link_dropped(self) -> int:
@@ -282,6 +292,7 @@ def _watch(bus: Any, process: str):
 def run(args: argparse.Namespace) -> int:
 
     from geol1.protocols.shell import close_process, link_factory, open_process
+
     from geol1.scenario import load_scenario
 
     sc = load_scenario(args.scenario)

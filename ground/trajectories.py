@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from geol1 import so3
-from geol1.config import ConfigError, frozen_array, from_dict, positive, require
+from geol1.config import ConfigError, from_dict, frozen_array, positive, require
 from geol1.desired import psi_for_attitude
 from geol1.frames import up_to_ned
 
@@ -56,11 +56,43 @@ class PositionRef:
     R_step: Array | None = None
 
 
+class RefEntries(NamedTuple):
+    """`PositionRef` as plain floats for the float tick (ground.position_fast): 3-tuples x_d m,
+    v_d m/s, a_d m/s^2, j_d m/s^3, s_d m/s^4; psi rad, psi_dot rad/s, psi_ddot rad/s^2; R_step
+    None or its 9 entries row-major."""
+
+    x_d: tuple
+    v_d: tuple
+    a_d: tuple
+    j_d: tuple
+    s_d: tuple
+    psi: float
+    psi_dot: float
+    psi_ddot: float
+    R_step: tuple | None
+
+
+_Z3 = (0.0, 0.0, 0.0)
+
+
+def _entries(r: PositionRef) -> RefEntries:
+    def t3(a: Array) -> tuple:
+        return (float(a[0]), float(a[1]), float(a[2]))
+
+    return RefEntries(t3(r.x_d), t3(r.v_d), t3(r.a_d), t3(r.j_d), t3(r.s_d), float(r.psi), float(r.psi_dot),
+                      float(r.psi_ddot), None if r.R_step is None else tuple(float(v) for v in np.ravel(r.R_step)))
+
+
 class Trajectory:
-    """Base of all trajectories: a pure function of time, `ref(t: float) -> PositionRef`."""
+    """Base of all trajectories: a pure function of time, `ref(t: float) -> PositionRef`, and
+    its float twin `ref_entries(t) -> RefEntries` (same values; tests compare the two)."""
 
     def ref(self, t: float) -> PositionRef:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def ref_entries(self, t: float) -> RefEntries:
+        """`ref(t)` as floats (subclasses override with a numpy-free path)."""
+        return _entries(self.ref(t))
 
 
 def _circle_ref(
@@ -88,6 +120,27 @@ def _circle_ref(
     )
 
 
+def _circle_entries(
+    center: tuple, rho: float, phi: tuple[float, float, float, float, float], psi: float
+) -> RefEntries:
+    """`_circle_ref` in floats (same formulas, z components: the centre and zeros)."""
+    p0, p1, p2, p3, p4 = phi
+    c, s = math.cos(p0), math.sin(p0)
+    kv = rho * p1
+    ka, kb = p2, p1**2
+    ja, jb = p3 - p1**3, 3.0 * p1 * p2
+    sa, sb = p4 - 6.0 * p1**2 * p2, p1**4 - 4.0 * p1 * p3 - 3.0 * p2**2
+    # p = [c, s, 0], Jp = [-s, c, 0]; a = rho (ka Jp - kb p), j = rho (ja Jp - jb p), s = rho (sa Jp + sb p)
+    return RefEntries(
+        (center[0] + rho * c, center[1] + rho * s, center[2] + rho * 0.0),
+        (kv * -s, kv * c, 0.0),
+        (rho * (ka * -s - kb * c), rho * (ka * c - kb * s), 0.0),
+        (rho * (ja * -s - jb * c), rho * (ja * c - jb * s), 0.0),
+        (rho * (sa * -s + sb * c), rho * (sa * c + sb * s), 0.0),
+        psi, 0.0, 0.0, None,
+    )
+
+
 @dataclass(frozen=True)
 class Hover(Trajectory):
     """Hold x_d (m, NED) with yaw psi (rad)."""
@@ -98,9 +151,13 @@ class Hover(Trajectory):
     def __post_init__(self) -> None:
         object.__setattr__(self, "x_d", frozen_array(self.x_d, "x_d", (3,)))
         require(math.isfinite(self.psi), "psi", f"must be finite, got {self.psi!r}")
+        object.__setattr__(self, "_entries", _entries(PositionRef(x_d=self.x_d, psi=self.psi)))
 
     def ref(self, t: float) -> PositionRef:
         return PositionRef(x_d=self.x_d.copy(), psi=self.psi)
+
+    def ref_entries(self, t: float) -> RefEntries:
+        return self._entries  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -117,6 +174,7 @@ class Circle(Trajectory):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", frozen_array(self.center, "center", (3,)))
+        object.__setattr__(self, "_c", tuple(float(v) for v in self.center))
         positive(self.rho, "rho")
         require(math.isfinite(self.omega), "omega", f"must be finite, got {self.omega!r}")
         require(math.isfinite(self.psi), "psi", f"must be finite, got {self.psi!r}")
@@ -124,6 +182,10 @@ class Circle(Trajectory):
     def ref(self, t: float) -> PositionRef:
         w = self.omega
         return _circle_ref(self.center, self.rho, (w * t, w, 0.0, 0.0, 0.0), self.psi)
+
+    def ref_entries(self, t: float) -> RefEntries:
+        w = self.omega
+        return _circle_entries(self._c, self.rho, (w * t, w, 0.0, 0.0, 0.0), self.psi)
 
 
 @dataclass(frozen=True)
@@ -150,6 +212,7 @@ class RampedCircle(Trajectory):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", frozen_array(self.center, "center", (3,)))
+        object.__setattr__(self, "_c", tuple(float(v) for v in self.center))
         positive(self.rho, "rho")
         require(math.isfinite(self.a), "a", f"must be finite, got {self.a!r}")
         positive(self.b, "b")
@@ -176,6 +239,9 @@ class RampedCircle(Trajectory):
 
     def ref(self, t: float) -> PositionRef:
         return _circle_ref(self.center, self.rho, self.phase(t), self.psi)
+
+    def ref_entries(self, t: float) -> RefEntries:
+        return _circle_entries(self._c, self.rho, self.phase(t), self.psi)
 
 
 @dataclass(frozen=True)
@@ -217,6 +283,8 @@ class AttitudeStep(Trajectory):
         R_t.setflags(write=False)
         object.__setattr__(self, "_R_t", R_t)
         object.__setattr__(self, "_psi_step", float(psi_for_attitude(R_t)))
+        object.__setattr__(self, "_e_step", _entries(PositionRef(x_d=self.x_d, psi=self.psi_step, R_step=R_t)))
+        object.__setattr__(self, "_e_hover", _entries(PositionRef(x_d=self.x_d, psi=self.psi)))
 
     @property
     def R_t(self) -> Array:
@@ -234,6 +302,9 @@ class AttitudeStep(Trajectory):
         if self.active(t):
             return PositionRef(x_d=self.x_d.copy(), psi=self.psi_step, R_step=self.R_t)
         return PositionRef(x_d=self.x_d.copy(), psi=self.psi)
+
+    def ref_entries(self, t: float) -> RefEntries:
+        return self._e_step if self.active(t) else self._e_hover  # type: ignore[attr-defined]
 
 
 KINDS: dict[str, type] = {

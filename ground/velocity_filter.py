@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -164,3 +165,81 @@ def filter_predict(s: FilterState, t: float) -> tuple[Array, Array]:
         return np.zeros(3), np.zeros(3)
     h = t - s.t if math.isfinite(t) else 0.0
     return s.x + h * s.v, s.v.copy()
+
+
+# --- float twin for the 250 Hz ground path (numpy's per-call overhead dominates on 3-vectors) ---
+
+
+class FilterEntries(NamedTuple):
+    """`FilterState` in plain floats: t s, x m and v m/s as 3-tuples, P entries, flags."""
+
+    t: float = -math.inf
+    x: tuple = (0.0, 0.0, 0.0)
+    v: tuple = (0.0, 0.0, 0.0)
+    p00: float = 0.0
+    p01: float = 0.0
+    p11: float = 0.0
+    initialised: bool = False
+    rejects: int = 0
+
+
+def entries_from(s: FilterState) -> FilterEntries:
+    """FilterState -> FilterEntries."""
+    return FilterEntries(float(s.t), tuple(float(c) for c in s.x), tuple(float(c) for c in s.v),
+                         float(s.p00), float(s.p01), float(s.p11), bool(s.initialised), int(s.rejects))
+
+
+def entries_to(s: FilterEntries) -> FilterState:
+    """FilterEntries -> FilterState."""
+    return FilterState(t=s.t, x=np.array(s.x, dtype=float), v=np.array(s.v, dtype=float), p00=s.p00,
+                       p01=s.p01, p11=s.p11, initialised=s.initialised, rejects=s.rejects)
+
+
+def _start_f(t: float, x: tuple, cfg: FilterConfig) -> FilterEntries:
+    return FilterEntries(t, x, (0.0, 0.0, 0.0), cfg.sigma_pos**2, 0.0, cfg.sigma_v0**2, True, 0)
+
+
+def filter_step_fast(
+    s: FilterEntries, t: float, x_meas: tuple, cfg: FilterConfig, a_in: tuple | None = None
+) -> tuple[FilterEntries, bool, str]:
+    """`filter_step` in floats: (state, accepted, reason); same rules (tests compare the two).
+    x_meas: 3 floats (m, inertial); a_in: None or 3 floats (m/s^2)."""
+    z0, z1, z2 = float(x_meas[0]), float(x_meas[1]), float(x_meas[2])
+    if not (math.isfinite(t) and math.isfinite(z0) and math.isfinite(z1) and math.isfinite(z2)):
+        return s, False, "non-finite"
+    if not s.initialised:
+        return _start_f(t, (z0, z1, z2), cfg), True, "init"
+    dt = t - s.t
+    if not dt > 0.0:
+        return s, False, "stale"
+    if dt > cfg.reset_after:
+        return _start_f(t, (z0, z1, z2), cfg), True, "reset"
+    q = cfg.q_acc
+    p00 = s.p00 + 2.0 * dt * s.p01 + dt * dt * s.p11 + q * dt**3 / 3.0
+    p01 = s.p01 + dt * s.p11 + q * dt * dt / 2.0
+    p11 = s.p11 + q * dt
+    (x0, x1, x2), (v0, v1, v2) = s.x, s.v
+    x0, x1, x2 = x0 + dt * v0, x1 + dt * v1, x2 + dt * v2
+    if a_in is not None and all(math.isfinite(c) for c in a_in) and len(a_in) == 3:
+        h = 0.5 * dt * dt
+        x0, x1, x2 = x0 + h * a_in[0], x1 + h * a_in[1], x2 + h * a_in[2]
+        v0, v1, v2 = v0 + dt * a_in[0], v1 + dt * a_in[1], v2 + dt * a_in[2]
+    S = p00 + cfg.sigma_pos**2
+    i0, i1, i2 = z0 - x0, z1 - x1, z2 - x2
+    if cfg.gate_sigma > 0.0 and max(abs(i0), abs(i1), abs(i2)) > cfg.gate_sigma * math.sqrt(S):
+        if s.rejects + 1 >= cfg.max_rejects:
+            return _start_f(t, (z0, z1, z2), cfg), True, "reset"
+        return s._replace(rejects=s.rejects + 1), False, "gate"
+    k0, k1 = p00 / S, p01 / S
+    out = FilterEntries(t, (x0 + k0 * i0, x1 + k0 * i1, x2 + k0 * i2), (v0 + k1 * i0, v1 + k1 * i1, v2 + k1 * i2),
+                        (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01, True, 0)
+    return out, True, ""
+
+
+def filter_predict_fast(s: FilterEntries, t: float) -> tuple[tuple, tuple]:
+    """`filter_predict` in floats: (x, v) 3-tuples extrapolated at constant velocity to t (s)."""
+    if not s.initialised:
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    h = t - s.t if math.isfinite(t) else 0.0
+    (x0, x1, x2), v = s.x, s.v
+    return (x0 + h * v[0], x1 + h * v[1], x2 + h * v[2]), v
