@@ -304,3 +304,24 @@ def desired_attitude_fast(F, F_dot, F_ddot, psi, psi_dot=0.0, psi_ddot=0.0):
     dOm = (0.5 * (A[2][1] - A[1][2]), 0.5 * (A[0][2] - A[2][0]), 0.5 * (A[1][0] - A[0][1]))
     R_d = np.array([[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]], [b1[2], b2[2], b3[2]]])
     return R_d, np.array(Om), np.array(dOm)
+
+
+def R_d_from_thrust_fast(F, psi: float) -> tuple:
+    """`R_d_from_thrust(F, b1d_from_psi(psi))` for one vehicle in plain floats -> R_d as 9 entries
+    row-major (the onboard's 1 kHz path), with the same degenerate cases; tests compare the two."""
+    F0, F1, F2 = float(F[0]), float(F[1]), float(F[2])
+    r = math.sqrt(F0 * F0 + F1 * F1 + F2 * F2)
+    if not r >= F_EPS:
+        b3 = (0.0, 0.0, 1.0)
+    else:
+        b3 = (-F0 / r, -F1 / r, -F2 / r)
+    psi = float(psi)
+    c, s = (math.cos(psi), math.sin(psi)) if math.isfinite(psi) else (0.0, 0.0)  # b1d zeroed as numpy's nan
+    Cv = (b3[1] * 0.0 - b3[2] * s, b3[2] * c - b3[0] * 0.0, b3[0] * s - b3[1] * c)  # b3 x b1d
+    n = math.sqrt(Cv[0] * Cv[0] + Cv[1] * Cv[1] + Cv[2] * Cv[2])
+    if n < CROSS_EPS * max(math.sqrt(c * c + s * s), 1.0):
+        Cv = _cr(b3, (1.0, 0.0, 0.0) if abs(b3[0]) < 0.9 else (0.0, 1.0, 0.0))
+        n = math.sqrt(Cv[0] * Cv[0] + Cv[1] * Cv[1] + Cv[2] * Cv[2])
+    b2 = (Cv[0] / n, Cv[1] / n, Cv[2] / n)
+    b1 = _cr(b2, b3)
+    return (b1[0], b2[0], b3[0], b1[1], b2[1], b3[1], b1[2], b2[2], b3[2])

@@ -246,3 +246,78 @@ def quat_from_entries(
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     sg = -1.0 if q[0] < 0.0 else 1.0
     return (sg * q[0] / n, sg * q[1] / n, sg * q[2] / n, sg * q[3] / n)
+
+
+# --- 9-tuple twins (row-major entries, plain floats) for the onboard 1 kHz tick ---------------
+# A rotation is the 9 floats (r00, r01, r02, r10, ..., r22), a vector 3 floats. Same results as
+# the numpy functions to rounding (tests/onboard/test_onboard_fast.py holds them equal).
+
+
+def exp_entries(wx: float, wy: float, wz: float) -> tuple:
+    """`exp` of one rotation vector -> 9 entries row-major (Rodrigues, series below _EPS_SMALL)."""
+    import math
+
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < _EPS_SMALL:
+        a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+        b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+    else:
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
+    return (1.0 - b * (wy * wy + wz * wz), bxy - a * wz, bxz + a * wy,
+            bxy + a * wz, 1.0 - b * (wx * wx + wz * wz), byz - a * wx,
+            bxz - a * wy, byz + a * wx, 1.0 - b * (wx * wx + wy * wy))
+
+
+def matmul_entries(a: tuple, b: tuple) -> tuple:
+    """A B of two 3x3 matrices given as 9 entries row-major."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
+
+
+def quat_to_R_entries(q) -> tuple:
+    """`quat_to_R` of one quaternion (w, x, y, z) -> 9 entries row-major; normalises its input."""
+    import math
+
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+def e_R_entries(R: tuple, R_d: tuple) -> tuple:
+    """`e_R(R, R_d)` = vee(R_d^T R - R^T R_d) / 2 (eq:eRdef) from 9-entry rotations -> 3 floats."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d
+    # A = R_d^T R: only the off-diagonal entries enter vee(A - A^T)
+    A01 = d00 * r01 + d10 * r11 + d20 * r21
+    A02 = d00 * r02 + d10 * r12 + d20 * r22
+    A10 = d01 * r00 + d11 * r10 + d21 * r20
+    A12 = d01 * r02 + d11 * r12 + d21 * r22
+    A20 = d02 * r00 + d12 * r10 + d22 * r20
+    A21 = d02 * r01 + d12 * r11 + d22 * r21
+    return (0.5 * (A21 - A12), 0.5 * (A02 - A20), 0.5 * (A10 - A01))
+
+
+def e_Omega_entries(R: tuple, Omega, R_d: tuple, Omega_d) -> tuple:
+    """`e_Omega` = Omega - R^T R_d Omega_d (eq:eOmdef) from 9-entry rotations -> 3 floats."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d
+    o0, o1, o2 = Omega_d
+    v0 = d00 * o0 + d01 * o1 + d02 * o2
+    v1 = d10 * o0 + d11 * o1 + d12 * o2
+    v2 = d20 * o0 + d21 * o1 + d22 * o2
+    return (Omega[0] - (r00 * v0 + r10 * v1 + r20 * v2), Omega[1] - (r01 * v0 + r11 * v1 + r21 * v2),
+            Omega[2] - (r02 * v0 + r12 * v1 + r22 * v2))
+
+
+def Psi_entries(R: tuple, R_d: tuple) -> float:
+    """`Psi(R, R_d)` = (3 - tr(R_d^T R)) / 2 (eq:att_config_error) from 9-entry rotations."""
+    return 0.5 * (3.0 - sum([a * b for a, b in zip(R_d, R)]))

@@ -74,6 +74,8 @@ class Vehicle:
         J_inv.setflags(write=False)
         object.__setattr__(self, "_A", A)
         object.__setattr__(self, "_A_inv", A_inv)
+        # A^-1 as rows of Python floats for mix_fast (numpy scalar indexing costs ~0.1 us a call)
+        object.__setattr__(self, "_A_inv_rows", tuple(tuple(float(v) for v in row) for row in A_inv))
         object.__setattr__(self, "_J_inv", J_inv)
 
     @property
@@ -138,12 +140,12 @@ def mix_fast(
     f: float, M1: float, M2: float, M3: float, vehicle: Vehicle
 ) -> tuple[float, float, float, float]:
     """Float-unrolled `mix` for the 1 kHz path (same saturation logic, no numpy calls)."""
-    Ai = vehicle._A_inv  # type: ignore[attr-defined]
+    Ai = vehicle._A_inv_rows  # type: ignore[attr-defined]
     lo, hi = vehicle.T_min, vehicle.T_max
     c = 0.25 * f
     # roll/pitch and yaw differential parts: columns 1..3 of A^-1
-    r = [Ai[i, 1] * M1 + Ai[i, 2] * M2 for i in range(4)]
-    y = [Ai[i, 3] * M3 for i in range(4)]
+    r = [a[1] * M1 + a[2] * M2 for a in Ai]
+    y = [a[3] * M3 for a in Ai]
     exact = [c + r[i] + y[i] for i in range(4)]
     if min(exact) >= lo and max(exact) <= hi:
         return exact[0], exact[1], exact[2], exact[3]

@@ -25,24 +25,25 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ImuSample:
-    """One IMU reading. t: sample time (s, the backend clock); gyro rad/s, accel m/s^2 (body FRD).
+    """One IMU reading. t: sample time (s, the backend clock); gyro rad/s, accel m/s^2 (body FRD),
+    each 3 floats (a tuple on the 1 kHz SIL path, an array from other callers).
 
     `tick` is the sample's integer 1 kHz tick when the backend has one (SIL: the plant's tick;
     hardware: a running counter), used for lockstep bookkeeping and logs.
     """
 
     t: float
-    gyro: np.ndarray
-    accel: np.ndarray
+    gyro: np.ndarray | tuple[float, float, float]
+    accel: np.ndarray | tuple[float, float, float]
     tick: int = -1
 
     def is_finite(self) -> bool:
         """True when t, gyro and accel are all finite (non-finite samples are rejected)."""
-        return (
-            math.isfinite(self.t)
-            and bool(np.all(np.isfinite(self.gyro)))
-            and bool(np.all(np.isfinite(self.accel)))
-        )
+        g, a = self.gyro, self.accel
+        if len(g) != 3 or len(a) != 3:
+            return False
+        f = math.isfinite
+        return f(self.t) and f(g[0]) and f(g[1]) and f(g[2]) and f(a[0]) and f(a[1]) and f(a[2])
 
 
 @runtime_checkable

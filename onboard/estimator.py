@@ -34,16 +34,21 @@ Non-finite samples and samples whose time does not advance are rejected (state u
 from __future__ import annotations
 
 import math
+from bisect import bisect_right as _bisect
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from geol1.config import positive, require
 from geol1.frames import G
 from geol1.so3 import euler_zyx_to_R, exp, exp_fast, reorthonormalize_fast
+from geol1.so3 import exp_entries as _exp
+from geol1.so3 import matmul_entries as _matmul
 
 from .backend import ImuSample
 
+_isfinite, _sqrt, _sin, _cos = math.isfinite, math.sqrt, math.sin, math.cos
 HIST = 64  # samples of gyro-only attitude kept for the mocap latency compensation
 
 
@@ -172,6 +177,33 @@ def correction(
     return w, w_acc
 
 
+class FastState(NamedTuple):
+    """`EstimatorState` in plain floats for the 1 kHz loop: R (9 entries row-major, body ->
+    inertial), b (3, rad/s), Omega (3, rad/s), t (s), n_rejected, G (9 entries, gyro-only
+    attitude), hist_t / hist_G (times s and G's of the last HIST samples, oldest first)."""
+
+    R: tuple
+    b: tuple
+    Omega: tuple
+    t: float
+    n_rejected: int
+    G: tuple
+    hist_t: tuple
+    hist_G: tuple
+
+
+def to_fast(s: EstimatorState) -> FastState:
+    f = lambda a: tuple(float(v) for v in np.asarray(a, dtype=float).reshape(-1))
+    return FastState(f(s.R_est), f(s.b_est), f(s.Omega_est), float(s.t), int(s.n_rejected),
+                     tuple(float(v) for v in s.G), tuple(float(th) for th, _ in s.hist),
+                     tuple(tuple(float(v) for v in Gh) for _, Gh in s.hist))
+
+
+def from_fast(x: FastState) -> EstimatorState:
+    return EstimatorState(R_est=np.array(x.R).reshape(3, 3), b_est=np.array(x.b), Omega_est=np.array(x.Omega),
+                          t=x.t, n_rejected=x.n_rejected, G=x.G, hist=tuple(zip(x.hist_t, x.hist_G)))
+
+
 def step(
     s: EstimatorState,
     sample: ImuSample,
@@ -185,11 +217,142 @@ def step(
     gravity correction (the caller's knowledge that the vehicle is not accelerating).
 
     The first accepted sample only sets the time (no propagation). Returns the new state and
-    telemetry; a rejected sample returns the old state with `n_rejected + 1`. Float-unrolled for
-    the 1 kHz loop (numpy's per-call overhead dominates on 3-vectors); `step_reference` is the
-    readable form and a test holds the two equal.
+    telemetry; a rejected sample returns the old state with `n_rejected + 1`. The arithmetic is
+    `step_fast`'s (plain floats: numpy's per-call overhead dominates on 3-vectors);
+    `step_reference` is the readable form and a test holds the two equal.
     """
-    return _with_history(_step_fast, s, sample, g, R_mocap, acc_trust, t_mocap)
+    Rm = None if R_mocap is None else tuple(float(v) for v in np.asarray(R_mocap, dtype=float).reshape(-1))
+    x, ok, gap, w_acc, w = step_fast(to_fast(s), sample.t, sample.gyro, sample.accel, g, Rm, acc_trust, t_mocap)
+    if not ok:
+        return replace(s, n_rejected=x.n_rejected), EstimatorTelemetry(accepted=False)
+    return from_fast(x), EstimatorTelemetry(accepted=True, gap=gap, w_acc=w_acc, omega_mes=np.array(w))
+
+
+_Z3 = (0.0, 0.0, 0.0)
+
+
+def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: tuple | None = None,
+              acc_trust: float = 1.0, t_mocap: float | None = None):
+    """`step` on a `FastState`: t s, gyro rad/s and accel m/s^2 (3 floats each, body), R_mocap
+    9 entries row-major or None. Returns (state, accepted, gap, w_acc, omega_mes (3 floats)).
+
+    Same arithmetic as `step_reference` (Mahony eq. (32), the exact exponential, the mocap
+    latency compensation R_m G(t_m)^T G(t), the gyro-only history) to rounding."""
+    gx, gy, gz = gyro
+    ax, ay, az = accel
+    if not _isfinite(gx + gy + gz + ax + ay + az + t) or (
+        R_mocap is not None and not _isfinite(sum(R_mocap))
+    ):
+        return x._replace(n_rejected=x.n_rejected + 1), False, False, 0.0, _Z3
+    R, (bx, by, bz), _, t_old, n_rej, G_now, hist_t, hist_G = x
+    if not _isfinite(t_old):  # first sample: set the time only
+        return (FastState(R, (bx, by, bz), (gx - bx, gy - by, gz - bz), t, n_rej, G_now, (t,), (G_now,)),
+                True, False, 0.0, _Z3)
+    dt = t - t_old
+    if dt <= 0.0:
+        return x._replace(n_rejected=n_rej + 1), False, False, 0.0, _Z3
+    gap = dt > g.dt_max
+    if gap:
+        dt = g.dt_max
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    wx = wy = wz = 0.0
+    n = _sqrt(ax * ax + ay * ay + az * az)
+    w_acc = 0.0
+    k_acc = g.k_acc
+    if k_acc > 0.0 and n > 1e-6:
+        w_acc = k_acc * max(0.0, 1.0 - abs(n / G - 1.0) / g.acc_gate) * min(max(acc_trust, 0.0), 1.0)
+        if w_acc > 0.0:
+            vx, vy, vz = -ax / n, -ay / n, -az / n  # measured R^T e3
+            # v x v_hat, v_hat = R_est^T e3 = row 2
+            wx += w_acc * (vy * r22 - vz * r21)
+            wy += w_acc * (vz * r20 - vx * r22)
+            wz += w_acc * (vx * r21 - vy * r20)
+    k = g.k_yaw
+    if R_mocap is not None and k > 0.0:
+        m00, m01, m02, _, _, _, m20, m21, m22 = R_mocap
+        if t_mocap is not None and t_mocap < t_old and hist_t:
+            # latency: rows 0 and 2 of R_m' = R_m G(t_m)^T G(t) (mocap_now)
+            i = _bisect(hist_t, t_mocap + 1e-9) - 1
+            p00, p01, p02, p10, p11, p12, p20, p21, p22 = hist_G[i if i >= 0 else 0]
+            q00, q01, q02, q10, q11, q12, q20, q21, q22 = G_now
+            u0 = p00 * m00 + p01 * m01 + p02 * m02  # G_then row_0(R_m)^T
+            u1 = p10 * m00 + p11 * m01 + p12 * m02
+            u2 = p20 * m00 + p21 * m01 + p22 * m02
+            m00, m01, m02 = (u0 * q00 + u1 * q10 + u2 * q20, u0 * q01 + u1 * q11 + u2 * q21,
+                             u0 * q02 + u1 * q12 + u2 * q22)
+            u0 = p00 * m20 + p01 * m21 + p02 * m22
+            u1 = p10 * m20 + p11 * m21 + p12 * m22
+            u2 = p20 * m20 + p21 * m21 + p22 * m22
+            m20, m21, m22 = (u0 * q00 + u1 * q10 + u2 * q20, u0 * q01 + u1 * q11 + u2 * q21,
+                             u0 * q02 + u1 * q12 + u2 * q22)
+        # v = R_mocap^T e1 = row 0, v_hat = R_est^T e1
+        cx = k * (m01 * r02 - m02 * r01)
+        cy = k * (m02 * r00 - m00 * r02)
+        cz = k * (m00 * r01 - m01 * r00)
+        if not g.mocap_tilt:
+            d = cx * r20 + cy * r21 + cz * r22
+            cx, cy, cz = d * r20, d * r21, d * r22
+        else:  # e1 alone leaves the rotation about e1 unobserved: add e3 (R_mocap^T e3)
+            cx += k * (m21 * r22 - m22 * r21)
+            cy += k * (m22 * r20 - m20 * r22)
+            cz += k * (m20 * r21 - m21 * r20)
+        wx += cx
+        wy += cy
+        wz += cz
+    # exact exponential of the corrected rate over dt (Rodrigues, as geol1.so3.exp)
+    px, py, pz = (gx - bx + wx) * dt, (gy - by + wy) * dt, (gz - bz + wz) * dt
+    th2 = px * px + py * py + pz * pz
+    if th2 < 1e-8:
+        A = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+        B = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+    elif not th2 < 1e300:  # a finite but absurd rate (|w dt|^2 overflows): rejected as non-finite
+        return x._replace(n_rejected=n_rej + 1), False, False, 0.0, _Z3
+    else:
+        th = _sqrt(th2)
+        A = _sin(th) / th
+        B = (1.0 - _cos(th)) / th2
+    e00 = 1.0 - B * (py * py + pz * pz)
+    e11 = 1.0 - B * (px * px + pz * pz)
+    e22 = 1.0 - B * (px * px + py * py)
+    e01 = B * px * py - A * pz
+    e10 = B * px * py + A * pz
+    e02 = B * px * pz + A * py
+    e20 = B * px * pz - A * py
+    e12 = B * py * pz - A * px
+    e21 = B * py * pz + A * px
+    a00 = r00 * e00 + r01 * e10 + r02 * e20
+    a01 = r00 * e01 + r01 * e11 + r02 * e21
+    a02 = r00 * e02 + r01 * e12 + r02 * e22
+    a10 = r10 * e00 + r11 * e10 + r12 * e20
+    a11 = r10 * e01 + r11 * e11 + r12 * e21
+    a12 = r10 * e02 + r11 * e12 + r12 * e22
+    a20 = r20 * e00 + r21 * e10 + r22 * e20
+    a21 = r20 * e01 + r21 * e11 + r22 * e21
+    a22 = r20 * e02 + r21 * e12 + r22 * e22
+    # one Newton step of the polar iteration, R <- R (3 I - R^T R) / 2 (so3.reorthonormalize_fast)
+    s00 = 3.0 - (a00 * a00 + a10 * a10 + a20 * a20)
+    s11 = 3.0 - (a01 * a01 + a11 * a11 + a21 * a21)
+    s22 = 3.0 - (a02 * a02 + a12 * a12 + a22 * a22)
+    s01 = -(a00 * a01 + a10 * a11 + a20 * a21)
+    s02 = -(a00 * a02 + a10 * a12 + a20 * a22)
+    s12 = -(a01 * a02 + a11 * a12 + a21 * a22)
+    Rn = (0.5 * (a00 * s00 + a01 * s01 + a02 * s02), 0.5 * (a00 * s01 + a01 * s11 + a02 * s12),
+          0.5 * (a00 * s02 + a01 * s12 + a02 * s22),
+          0.5 * (a10 * s00 + a11 * s01 + a12 * s02), 0.5 * (a10 * s01 + a11 * s11 + a12 * s12),
+          0.5 * (a10 * s02 + a11 * s12 + a12 * s22),
+          0.5 * (a20 * s00 + a21 * s01 + a22 * s02), 0.5 * (a20 * s01 + a21 * s11 + a22 * s12),
+          0.5 * (a20 * s02 + a21 * s12 + a22 * s22))
+    m = g.bias_max
+    kd = g.k_I * dt
+    b0 = min(max(bx - kd * wx, -m), m)
+    b1 = min(max(by - kd * wy, -m), m)
+    b2 = min(max(bz - kd * wz, -m), m)
+    # gyro-only attitude G <- G exp((gyro - b_old) dt), for the mocap latency compensation
+    Gn = _matmul(G_now, _exp(float(gx - bx) * dt, float(gy - by) * dt, float(gz - bz) * dt))
+    if len(hist_t) >= HIST:
+        hist_t, hist_G = hist_t[1 - HIST:], hist_G[1 - HIST:]
+    new = FastState(Rn, (b0, b1, b2), (gx - b0, gy - b1, gz - b2), t, n_rej, Gn, hist_t + (t,), hist_G + (Gn,))
+    return new, True, gap, w_acc, (wx, wy, wz)
 
 
 def _with_history(core, s, sample, g, R_mocap, acc_trust, t_mocap):
@@ -211,98 +374,6 @@ def _with_history(core, s, sample, g, R_mocap, acc_trust, t_mocap):
     elif tel.accepted and not math.isfinite(s.t):
         new = replace(new, hist=((new.t, new.G),))
     return new, tel
-
-
-def _step_fast(s, sample, g, R_mocap, acc_trust):
-    gx, gy, gz = (float(v) for v in sample.gyro)
-    ax, ay, az = (float(v) for v in sample.accel)
-    if not math.isfinite(gx + gy + gz + ax + ay + az + sample.t) or (
-        R_mocap is not None and not math.isfinite(float(np.sum(R_mocap)))
-    ):
-        return replace(s, n_rejected=s.n_rejected + 1), EstimatorTelemetry(accepted=False)
-    if not math.isfinite(s.t):
-        return replace(s, t=sample.t, Omega_est=np.array([gx, gy, gz]) - s.b_est), EstimatorTelemetry(
-            accepted=True
-        )
-    dt = sample.t - s.t
-    if dt <= 0.0:
-        return replace(s, n_rejected=s.n_rejected + 1), EstimatorTelemetry(accepted=False)
-    gap = dt > g.dt_max
-    dt = min(dt, g.dt_max)
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.R_est.tolist()
-    wx = wy = wz = 0.0
-    n = math.sqrt(ax * ax + ay * ay + az * az)
-    w_acc = 0.0
-    if g.k_acc > 0.0 and n > 1e-6:
-        w_acc = g.k_acc * max(0.0, 1.0 - abs(n / G - 1.0) / g.acc_gate) * min(max(acc_trust, 0.0), 1.0)
-        if w_acc > 0.0:
-            vx, vy, vz = -ax / n, -ay / n, -az / n  # measured R^T e3
-            # v x v_hat, v_hat = R_est^T e3 = row 2
-            wx += w_acc * (vy * r22 - vz * r21)
-            wy += w_acc * (vz * r20 - vx * r22)
-            wz += w_acc * (vx * r21 - vy * r20)
-    if R_mocap is not None and g.k_yaw > 0.0:
-        vx, vy, vz = (float(v) for v in R_mocap[0])  # R_mocap^T e1
-        k = g.k_yaw
-        cx = k * (vy * r02 - vz * r01)
-        cy = k * (vz * r00 - vx * r02)
-        cz = k * (vx * r01 - vy * r00)
-        if not g.mocap_tilt:
-            d = cx * r20 + cy * r21 + cz * r22
-            cx, cy, cz = d * r20, d * r21, d * r22
-        else:  # e1 alone leaves the rotation about e1 unobserved: add e3 (R_mocap^T e3)
-            ux, uy, uz = (float(v) for v in R_mocap[2])
-            cx += k * (uy * r22 - uz * r21)
-            cy += k * (uz * r20 - ux * r22)
-            cz += k * (ux * r21 - uy * r20)
-        wx += cx
-        wy += cy
-        wz += cz
-    bx, by, bz = (float(v) for v in s.b_est)
-    # exact exponential of the corrected rate over dt (Rodrigues, as geol1.so3.exp)
-    px, py, pz = (gx - bx + wx) * dt, (gy - by + wy) * dt, (gz - bz + wz) * dt
-    th2 = px * px + py * py + pz * pz
-    if th2 < 1e-8:
-        A = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
-        B = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
-    else:
-        th = math.sqrt(th2)
-        A = math.sin(th) / th
-        B = (1.0 - math.cos(th)) / th2
-    e00 = 1.0 - B * (py * py + pz * pz)
-    e11 = 1.0 - B * (px * px + pz * pz)
-    e22 = 1.0 - B * (px * px + py * py)
-    e01 = B * px * py - A * pz
-    e10 = B * px * py + A * pz
-    e02 = B * px * pz + A * py
-    e20 = B * px * pz - A * py
-    e12 = B * py * pz - A * px
-    e21 = B * py * pz + A * px
-    R = np.array(
-        [
-            [r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21, r00 * e02 + r01 * e12 + r02 * e22],
-            [r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21, r10 * e02 + r11 * e12 + r12 * e22],
-            [r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21, r20 * e02 + r21 * e12 + r22 * e22],
-        ]
-    )
-    R = reorthonormalize_fast(R)
-    m = g.bias_max
-    kd = g.k_I * dt
-    b = (
-        min(max(bx - kd * wx, -m), m),
-        min(max(by - kd * wy, -m), m),
-        min(max(bz - kd * wz, -m), m),
-    )
-    new = EstimatorState(
-        R_est=R,
-        b_est=np.array(b),
-        Omega_est=np.array([gx - b[0], gy - b[1], gz - b[2]]),
-        t=sample.t,
-        n_rejected=s.n_rejected,
-        G=s.G,
-        hist=s.hist,
-    )
-    return new, EstimatorTelemetry(accepted=True, gap=gap, w_acc=w_acc, omega_mes=np.array([wx, wy, wz]))
 
 
 def step_reference(
@@ -329,7 +400,10 @@ def _step_ref(s, sample, g, R_mocap, acc_trust):
     gap = dt > g.dt_max
     dt = min(dt, g.dt_max)
     omega_mes, w_acc = correction(s.R_est, sample.accel, g, R_mocap, acc_trust)
-    R = reorthonormalize_fast(s.R_est @ exp((gyro - s.b_est + omega_mes) * dt))
+    w = (gyro - s.b_est + omega_mes) * dt
+    if not float(w @ w) < 1e300:  # a finite but absurd rate: rejected as non-finite (as step_fast)
+        return replace(s, n_rejected=s.n_rejected + 1), EstimatorTelemetry(accepted=False)
+    R = reorthonormalize_fast(s.R_est @ exp(w))
     b = np.clip(s.b_est - g.k_I * omega_mes * dt, -g.bias_max, g.bias_max)
     new = EstimatorState(R_est=R, b_est=b, Omega_est=gyro - b, t=sample.t, n_rejected=s.n_rejected,
                          G=s.G, hist=s.hist)
@@ -340,9 +414,13 @@ __all__ = [
     "EstimatorGains",
     "EstimatorState",
     "EstimatorTelemetry",
+    "FastState",
+    "correction",
+    "from_fast",
     "init",
     "init_from_accel",
     "step",
+    "step_fast",
     "step_reference",
-    "correction",
+    "to_fast",
 ]

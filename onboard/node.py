@@ -32,9 +32,17 @@ from typing import Any
 import numpy as np
 
 from geol1.config import ConfigError, from_dict, positive, require
-from geol1.desired import R_d_from_thrust, b1d_from_psi
+from geol1.desired import R_d_from_thrust_fast
 from geol1.frames import G
-from geol1.so3 import R_to_quat_fast, exp_fast, quat_to_R
+from geol1.so3 import (
+    Psi_entries,
+    e_Omega_entries,
+    e_R_entries,
+    exp_entries,
+    matmul_entries,
+    quat_from_entries,
+    quat_to_R_entries,
+)
 from geol1.vehicle import Vehicle, mix_fast
 
 from . import estimator as est
@@ -115,7 +123,11 @@ class Controller:
     Uses the float-unrolled ticks where the attitude package has them (`l1_fast` for L1's
     implicit scheme, `pd.step_fast`), which equal the readable `step`s (their tests); the readable
     form otherwise (PID, other L1 schemes). Telemetry (the paper's signals) is computed from the
-    law's state only when asked for (telemetry ticks)."""
+    law's state only when asked for (telemetry ticks).
+
+    `step(R, Omega, R_d, Omega_d, dOmega_d) -> M`: M (N m, body) for one tick of DT as 3 floats
+    (nan when the law flags bad input); R, R_d 9 entries row-major, vectors 3 floats. It is
+    bound per instance in __init__ to the selected law's tick (no dispatch per call)."""
 
     def __init__(self, name: str, raw_gains: dict, vehicle: Vehicle) -> None:
         from geol1.onboard.attitude import l1, l1_fast, pd, pid
@@ -133,69 +145,87 @@ class Controller:
         self.compiled = l1_fast.compile_gains(self.gains, self.J, DT) if name == "l1" and self.fast else None
         self._AttitudeMeas = l1.AttitudeMeas
         self._AttitudeRef = l1.AttitudeRef
+        if self.fast and name == "l1":
+            c, step = self.compiled, l1_fast.step
 
-    def reset(self, R: np.ndarray, Omega: np.ndarray) -> None:
+            def fast_step(R, Omega, R_d, Omega_d, dOmega_d):
+                self.state, M, ok = step(self.state, R, Omega, R_d, Omega_d, dOmega_d, c)
+                return M if ok else _NAN3
+        elif self.fast:
+            k_R, k_Om, J9, step = self.gains.k_R, self.gains.k_Omega, self.J9, pd.step_fast
+
+            def fast_step(R, Omega, R_d, Omega_d, dOmega_d):
+                M, ok = step(R, Omega, R_d, Omega_d, dOmega_d, k_R, k_Om, J9)
+                return M if ok else _NAN3
+        else:
+            fast_step = self._readable_step
+        self.step = fast_step
+
+    def reset(self, R: tuple, Omega: tuple) -> None:
         """Start the law: L1's reference model at the current (estimated) attitude and rate."""
         if self.name == "l1":
-            s = self._l1.init(R, Omega)
+            s = self._l1.init(np.array(R, dtype=float).reshape(3, 3), np.array(Omega, dtype=float))
             self.state = self._l1f.state_from(s) if self.fast else s
         else:
             self.state = self.mod.init()
 
-    def step(self, R, Omega, R_d, Omega_d, dOmega_d, dt: float) -> tuple[np.ndarray, Any]:
-        """M (N m, body) for this tick; the second item is the readable law's telemetry or None."""
-        if self.fast:
-            Rf = tuple(R.reshape(-1).tolist())
-            Rdf = tuple(R_d.reshape(-1).tolist())
-            Om, Omd, dOmd = tuple(Omega.tolist()), tuple(Omega_d.tolist()), tuple(dOmega_d.tolist())
-            if self.name == "l1":
-                self.state, M, ok = self._l1f.step(self.state, Rf, Om, Rdf, Omd, dOmd, self.compiled)
-            else:
-                M, ok = self._pd.step_fast(Rf, Om, Rdf, Omd, dOmd, self.gains.k_R, self.gains.k_Omega, self.J9)
-            return np.array(M if ok else (math.nan, math.nan, math.nan)), None
-        meas = self._AttitudeMeas(R, Omega)
-        ref = self._AttitudeRef(R_d, Omega_d, dOmega_d)
+    def _readable_step(self, R, Omega, R_d, Omega_d, dOmega_d) -> tuple:
+        meas = self._AttitudeMeas(np.array(R, dtype=float).reshape(3, 3), np.array(Omega, dtype=float))
+        ref = self._AttitudeRef(np.array(R_d, dtype=float).reshape(3, 3), np.array(Omega_d, dtype=float),
+                                np.array(dOmega_d, dtype=float))
         if self.name == "l1":
-            self.state, M, tel = self.mod.step(self.state, meas, ref, self.gains, self.J, dt, self.J_inv)
+            self.state, M, _ = self.mod.step(self.state, meas, ref, self.gains, self.J, DT, self.J_inv)
         else:
-            self.state, M, tel = self.mod.step(self.state, meas, ref, self.gains, self.J, dt)
-        return np.asarray(M, dtype=float), tel
+            self.state, M, _ = self.mod.step(self.state, meas, ref, self.gains, self.J, DT)
+        M = np.asarray(M, dtype=float)
+        return float(M[0]), float(M[1]), float(M[2])
 
-    def reference_model(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """L1: (R_hat, Omega_hat, theta_hat, theta_f) of the current state; None for PD/PID."""
+    def reference_model(self) -> tuple[tuple, tuple, tuple, tuple] | None:
+        """L1: (R_hat 9 entries, Omega_hat, theta_hat, theta_f) of the current state; None for PD/PID."""
         if self.name != "l1" or self.state is None:
             return None
         if self.fast:
-            a = np.array(self.state, dtype=float)
-            return a[:9].reshape(3, 3), a[9:12], a[12:15], a[15:18]
+            x = self.state
+            return tuple(x[:9]), tuple(x[9:12]), tuple(x[12:15]), tuple(x[15:18])
         st = self.state
-        return np.asarray(st.R_hat), np.asarray(st.Omega_hat), np.asarray(st.theta_hat), np.asarray(st.theta_f)
+        f = lambda a: tuple(float(v) for v in np.asarray(a, dtype=float).reshape(-1))
+        return f(st.R_hat), f(st.Omega_hat), f(st.theta_hat), f(st.theta_f)
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_Z3 = (0.0, 0.0, 0.0)
+_LEVEL_F = (0.0, 0.0, -1.0)  # a thrust direction for level attitude (failsafe)
 
 
 # --- one tick ----------------------------------------------------------------------------------
 
 
+def _f3(v) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])
+
+
 @dataclass(frozen=True)
 class Setpoint:
     """A decoded thrust-vector setpoint: t s (sender's time), F N (inertial), psi rad, Omega_d
-    rad/s, dOmega_d rad/s^2 (body of R_d), R_d (recomputed onboard from F and psi)."""
+    rad/s, dOmega_d rad/s^2 (body of R_d), each vector 3 floats; R_d (recomputed onboard from F
+    and psi) 9 entries row-major."""
 
     t: float
-    F: np.ndarray
+    F: tuple[float, float, float]
     psi: float
-    Omega_d: np.ndarray
-    dOmega_d: np.ndarray
-    R_d: np.ndarray
+    Omega_d: tuple[float, float, float]
+    dOmega_d: tuple[float, float, float]
+    R_d: tuple
 
     @staticmethod
     def make(t: float, F, psi: float, Omega_d, dOmega_d) -> "Setpoint":
-        F = np.asarray(F, dtype=float)
-        return Setpoint(t, F, float(psi), np.asarray(Omega_d, dtype=float),
-                        np.asarray(dOmega_d, dtype=float), R_d_from_thrust(F, b1d_from_psi(psi)))
+        F = _f3(F)
+        psi = float(psi)
+        return Setpoint(float(t), F, psi, _f3(Omega_d), _f3(dOmega_d), R_d_from_thrust_fast(F, psi))
 
     def is_finite(self) -> bool:
-        return bool(math.isfinite(self.t + self.psi) and np.all(np.isfinite(self.F))
-                    and np.all(np.isfinite(self.Omega_d)) and np.all(np.isfinite(self.dOmega_d)))
+        return math.isfinite(self.t + self.psi) and all(
+            math.isfinite(v) for v in (*self.F, *self.Omega_d, *self.dOmega_d))
 
 
 @dataclass
@@ -210,32 +240,49 @@ class TickOut:
     acks: list
 
 
+_OFF, _IDLE, _TRACK, _DESCEND = sm.Mode.OFF, sm.Mode.IDLE, sm.Mode.TRACK, sm.Mode.DESCEND
+_MODE_OF, _FLYING = sm.MODE_OF, sm.State.FLYING
+
+
 class OnboardCore:
-    """The onboard tick without I/O: estimator, setpoint handling, state machine, law, mixer."""
+    """The onboard tick without I/O: estimator, setpoint handling, state machine, law, mixer.
+
+    The hot state is kept in plain floats: the estimator as an `estimator.FastState` (`est` gives
+    the `EstimatorState` view), rotations as 9 entries row-major."""
 
     def __init__(self, cfg: OnboardConfig, vehicle: Vehicle, truth_attitude: bool = False) -> None:
         self.cfg = cfg
         self.vehicle = vehicle
         self.truth_attitude = truth_attitude
         self.ctl = Controller(cfg.controller, getattr(cfg, cfg.controller), vehicle)
-        self.est: est.EstimatorState | None = None
+        self.x_est: est.FastState | None = None
         self.sm = sm.SmState()
         self.sp: Setpoint | None = None
-        self.mocap_R: np.ndarray | None = None
+        self.mocap_R: tuple | None = None  # 9 entries row-major
         self.mocap_t = -math.inf
         self.f_hover = vehicle.m * vehicle.g  # N, learned from flight (vertical thrust in TRACK)
         self.vz = 0.0  # m/s, failsafe vertical velocity (integrated accelerometer, NED: + down)
         self.vz_int = 0.0
         self.prev_mode = sm.Mode.OFF
         self.n_rejected_setpoints = 0
+        self._sp_trust = 1.0
+        self._idle_T = vehicle.T_min + cfg.idle_thrust * (vehicle.T_max - vehicle.T_min)
+        self._f_max = 4.0 * vehicle.T_max
+
+    @property
+    def est(self) -> est.EstimatorState | None:
+        """The estimator state (numpy view of the float state the tick keeps)."""
+        return None if self.x_est is None else est.from_fast(self.x_est)
 
     def _acc_trust(self) -> float:
         """How much the accelerometer may correct tilt: 1 when the commanded acceleration
         a = g e3 + F/m is ~0, falling to 0 at `acc_trust_accel` m/s^2 (accelerating, the
         accelerometer sees the thrust axis, not gravity); 1 without a setpoint (on the ground)."""
-        if self.sp is None or self.sm.mode != sm.Mode.TRACK:
+        if self.sp is None or self.sm.state is not _FLYING:  # mode TRACK
             return 1.0
-        F = self.sp.F
+        return self._sp_trust
+
+    def _trust_of(self, F) -> float:
         v = self.vehicle
         ax, ay, az = F[0] / v.m, F[1] / v.m, F[2] / v.m + v.g
         a = math.sqrt(ax * ax + ay * ay + az * az)
@@ -249,36 +296,38 @@ class OnboardCore:
         if self.sp is not None and sp.t <= self.sp.t:
             return False  # stale or duplicate
         self.sp = sp
+        self._sp_trust = self._trust_of(sp.F)  # _acc_trust of this setpoint, once
         return True
 
-    def on_mocap(self, t: float, q: np.ndarray) -> None:
-        q = np.asarray(q, dtype=float)
-        if math.isfinite(t) and np.all(np.isfinite(q)) and t > self.mocap_t:
-            self.mocap_R = quat_to_R(q)
+    def on_mocap(self, t: float, q) -> None:
+        """A mocap attitude quaternion (w, x, y, z) captured at t s."""
+        if len(q) == 4 and math.isfinite(t + q[0] + q[1] + q[2] + q[3]) and t > self.mocap_t:
+            self.mocap_R = quat_to_R_entries(q)
             self.mocap_t = t
 
     def tick(self, imu: ImuSample | None, t: float, cmds: list[tuple[str, int]], new_setpoint: bool,
-             truth: tuple[np.ndarray, np.ndarray] | None = None, want_tel: bool = True) -> TickOut:
+             truth: tuple | None = None, want_tel: bool = True) -> TickOut:
         """One 1 kHz tick at time t (s). cmds: (command, MAV_CMD id) pairs received this tick;
-        want_tel: build the telemetry dict (only on telemetry ticks: it costs as much as the law)."""
+        truth: (R (9 entries or 3x3), Omega) for `truth_attitude`; want_tel: build the telemetry
+        dict (only on telemetry ticks: it costs as much as the law)."""
         cfg, v = self.cfg, self.vehicle
         imu_ok, imu_nonfinite = False, False
         if imu is not None:
             if not imu.is_finite():
                 imu_nonfinite = True
             else:
-                if self.est is None:
+                if self.x_est is None:
                     psi0 = 0.0
                     if self.mocap_R is not None:
-                        psi0 = math.atan2(self.mocap_R[1, 0], self.mocap_R[0, 0])
+                        psi0 = math.atan2(self.mocap_R[3], self.mocap_R[0])
                     try:
-                        self.est = est.init_from_accel(imu.accel, psi0)
+                        s0 = est.init_from_accel(np.asarray(imu.accel, dtype=float), psi0)
                     except ConfigError:
-                        self.est = est.init()
+                        s0 = est.init()
+                    self.x_est = est.to_fast(s0)
                 mocap_R = self.mocap_R if (t - self.mocap_t) <= cfg.mocap_timeout else None
-                self.est, etel = est.step(self.est, imu, cfg.estimator, mocap_R, self._acc_trust(), self.mocap_t)
-                imu_ok = etel.accepted
-                imu_nonfinite = not etel.accepted and not imu.is_finite()
+                self.x_est, imu_ok, _, _, _ = est.step_fast(self.x_est, imu.t, imu.gyro, imu.accel, cfg.estimator,
+                                                            mocap_R, self._acc_trust(), self.mocap_t)
         acks = []
         events: list = []
         cmd = None
@@ -289,88 +338,97 @@ class OnboardCore:
             else:
                 acks.append((cmd_id, None))  # one command per tick; the rest are denied
         fresh = new_setpoint and self.sp is not None
-        self.sm, ev = sm.step(self.sm, sm.Inputs(t, cmd=cmd, setpoint=fresh, imu_ok=imu_ok,
-                                                 imu_nonfinite=imu_nonfinite), cfg.failsafe)
-        events += ev
-        mode = self.sm.mode
-        if self.est is None or mode == sm.Mode.OFF:
+        self.sm, ev = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, False, cfg.failsafe)
+        if ev:
+            events += ev
+        mode = _MODE_OF[self.sm.state]
+        x = self.x_est
+        if x is None or mode == _OFF:
             self.prev_mode = mode
             return TickOut(None, mode, events, None, acks)
         if truth is not None and self.truth_attitude:
             R, Omega = truth
+            if len(R) == 3:
+                R = tuple(float(a) for a in np.asarray(R, dtype=float).reshape(-1))
+            Omega = _f3(Omega)
         else:
-            R, Omega = self.est.R_est, self.est.Omega_est
-        if mode == sm.Mode.IDLE:
-            T = v.T_min + cfg.idle_thrust * (v.T_max - v.T_min)
+            R, Omega = x.R, x.Omega
+        if mode == _IDLE:
+            T = self._idle_T
             self.prev_mode = mode
             return TickOut((T, T, T, T), mode, events, None, acks)
-        if mode != self.prev_mode and self.prev_mode in (sm.Mode.OFF, sm.Mode.IDLE):
+        if mode != self.prev_mode and self.prev_mode in (_OFF, _IDLE):
             self.ctl.reset(R, Omega)
-        if mode == sm.Mode.TRACK and self.sp is not None:
-            sp = self.sp
+        sp = self.sp
+        if mode == _TRACK and sp is not None:
             tau = min(max(t - sp.t, 0.0), cfg.setpoint_hold_max)
-            Omega_d = sp.Omega_d + tau * sp.dOmega_d
-            if tau > 0:
-                w = sp.Omega_d * tau + (0.5 * tau * tau) * sp.dOmega_d
-                R_d = sp.R_d @ exp_fast(float(w[0]), float(w[1]), float(w[2]))
+            o0, o1, o2 = sp.Omega_d
+            dOmega_d = a0, a1, a2 = sp.dOmega_d
+            Omega_d = (o0 + tau * a0, o1 + tau * a1, o2 + tau * a2)
+            if tau > 0:  # R_d exp(int Omega_d) over tau, the setpoint's feed-forward
+                h = 0.5 * tau * tau
+                R_d = matmul_entries(sp.R_d, exp_entries(o0 * tau + h * a0, o1 * tau + h * a1, o2 * tau + h * a2))
             else:
                 R_d = sp.R_d
-            dOmega_d = sp.dOmega_d
-            f = float(-(sp.F @ R[:, 2]))  # eq:f
+            F0, F1, F2 = sp.F
+            f = -(F0 * R[2] + F1 * R[5] + F2 * R[8])  # eq:f, f = -F . R e3
             # learn the hover thrust (vertical thrust, low-passed over ~1 s) for the failsafe
-            self.f_hover += 1e-3 * (f * R[2, 2] - self.f_hover)
+            self.f_hover += 1e-3 * (f * R[8] - self.f_hover)
             self.vz, self.vz_int = 0.0, 0.0
         else:  # HOLD or DESCEND: level attitude at the current heading, vertical-velocity loop
             if mode != self.prev_mode:
                 self.vz, self.vz_int = 0.0, 0.0
-            psi = math.atan2(R[1, 0], R[0, 0])
-            R_d = R_d_from_thrust(np.array([0.0, 0.0, -1.0]), b1d_from_psi(psi))
-            Omega_d = np.zeros(3)
-            dOmega_d = np.zeros(3)
+            psi = math.atan2(R[3], R[0])
+            R_d = R_d_from_thrust_fast(_LEVEL_F, psi)
+            Omega_d = dOmega_d = _Z3
             if imu_ok:
-                a_z = float(R[2, :] @ np.asarray(imu.accel)) + G  # NED vertical acceleration
+                ac = imu.accel
+                a_z = (R[6] * ac[0] + R[7] * ac[1] + R[8] * ac[2]) + G  # NED vertical acceleration
                 self.vz += a_z * DT
-            v_des = cfg.descent_rate if mode == sm.Mode.DESCEND else 0.0
+            v_des = cfg.descent_rate if mode == _DESCEND else 0.0
             err = v_des - self.vz
             self.vz_int += err * DT
             a_cmd = cfg.k_vz * err + cfg.k_vz_i * self.vz_int  # m/s^2, down positive
-            f = (self.f_hover - v.m * a_cmd) / max(R[2, 2], 0.5)
-        f = min(max(f, 0.0), 4.0 * v.T_max)
-        M, _ = self.ctl.step(R, Omega, R_d, Omega_d, dOmega_d, DT)
-        if not (math.isfinite(f) and np.all(np.isfinite(M))):
+            f = (self.f_hover - v.m * a_cmd) / max(R[8], 0.5)
+        f = min(max(f, 0.0), self._f_max)
+        M = self.ctl.step(R, Omega, R_d, Omega_d, dOmega_d)
+        M0, M1, M2 = M
+        if not (math.isfinite(f) and math.isfinite(M0) and math.isfinite(M1) and math.isfinite(M2)):
             events.append(sm.Event(t, "fault", self.sm.state, self.sm.state,
                                    "non-finite control output: motors held at the previous tick", sm.SEV_CRITICAL))
             self.prev_mode = mode
             return TickOut(None, mode, events, None, acks)
-        T = mix_fast(f, float(M[0]), float(M[1]), float(M[2]), v)
+        T = mix_fast(f, M0, M1, M2, v)
         self.prev_mode = mode
         tel_d = _telemetry(self.ctl, R, Omega, R_d, Omega_d, M, f) if want_tel else None
         return TickOut(T, mode, events, tel_d, acks)
 
 
-def _telemetry(ctl: Controller, R, Omega, R_d, Omega_d, M: np.ndarray, f: float) -> dict:
-    """GEOL1_L1_TELEMETRY fields: errors true vs desired (eq:eRdef, eq:eOmdef, eq:att_config_error)
-    and, for L1, reference vs desired (hat) and true vs reference (tilde), theta_hat, theta_f."""
-    from geol1 import so3
+def _norm3(a) -> float:
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
+
+def _telemetry(ctl: Controller, R, Omega, R_d, Omega_d, M, f: float) -> dict:
+    """GEOL1_L1_TELEMETRY fields: errors true vs desired (eq:eRdef, eq:eOmdef, eq:att_config_error)
+    and, for L1, reference vs desired (hat) and true vs reference (tilde), theta_hat, theta_f.
+    Rotations 9 entries row-major (geol1.so3's *_entries twins)."""
     z3 = [0.0, 0.0, 0.0]
-    e_R = so3.e_R(R, R_d)
-    e_Om = so3.e_Omega(R, Omega, R_d, Omega_d)
-    d = dict(Psi=float(so3.Psi(R, R_d)), e_R=[float(a) for a in e_R], e_Omega=[float(a) for a in e_Om],
-             e_Omega_norm=float(np.linalg.norm(e_Om)), theta_hat=z3, theta_f=z3, Psi_hat=0.0, Psi_tilde=0.0,
+    e_Om = e_Omega_entries(R, Omega, R_d, Omega_d)
+    q_d = list(quat_from_entries(*R_d))
+    d = dict(Psi=Psi_entries(R, R_d), e_R=list(e_R_entries(R, R_d)), e_Omega=list(e_Om),
+             e_Omega_norm=_norm3(e_Om), theta_hat=z3, theta_f=z3, Psi_hat=0.0, Psi_tilde=0.0,
              e_R_tilde=z3, e_Omega_tilde=z3, e_Omega_hat_norm=0.0, e_Omega_tilde_norm=0.0,
-             q_hat=list(R_to_quat_fast(R_d)), Omega_hat=z3)
+             q_hat=q_d, Omega_hat=z3)
     ref = ctl.reference_model()
     if ref is not None:
         R_hat, Om_hat, th, tf = ref
-        e_Om_t = so3.e_Omega(R, Omega, R_hat, Om_hat)
-        e_Om_h = so3.e_Omega(R_hat, Om_hat, R_d, Omega_d)
-        d.update(theta_hat=[float(a) for a in th], theta_f=[float(a) for a in tf],
-                 Psi_hat=float(so3.Psi(R_hat, R_d)), Psi_tilde=float(so3.Psi(R, R_hat)),
-                 e_R_tilde=[float(a) for a in so3.e_R(R, R_hat)], e_Omega_tilde=[float(a) for a in e_Om_t],
-                 e_Omega_hat_norm=float(np.linalg.norm(e_Om_h)), e_Omega_tilde_norm=float(np.linalg.norm(e_Om_t)),
-                 q_hat=list(R_to_quat_fast(R_hat)), Omega_hat=[float(a) for a in Om_hat])
-    d.update(q_d=list(R_to_quat_fast(R_d)), M=[float(a) for a in M], f=float(f), controller=CONTROLLER_ID[ctl.name])
+        e_Om_t = e_Omega_entries(R, Omega, R_hat, Om_hat)
+        e_Om_h = e_Omega_entries(R_hat, Om_hat, R_d, Omega_d)
+        d.update(theta_hat=list(th), theta_f=list(tf), Psi_hat=Psi_entries(R_hat, R_d), Psi_tilde=Psi_entries(R, R_hat),
+                 e_R_tilde=list(e_R_entries(R, R_hat)), e_Omega_tilde=list(e_Om_t),
+                 e_Omega_hat_norm=_norm3(e_Om_h), e_Omega_tilde_norm=_norm3(e_Om_t),
+                 q_hat=list(quat_from_entries(*R_hat)), Omega_hat=list(Om_hat))
+    d.update(q_d=q_d, M=[float(a) for a in M], f=float(f), controller=CONTROLLER_ID[ctl.name])
     return d
 
 
@@ -488,8 +546,7 @@ class SilBackend:
             return None
         us = int(m.time_usec)
         self.t = us * 1e-6
-        return ImuSample(us * 1e-6, np.array([m.xgyro, m.ygyro, m.zgyro]),
-                         np.array([m.xacc, m.yacc, m.zacc]), tick=int(round(us / 1000.0)))
+        return ImuSample(us * 1e-6, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), round(us / 1000.0))
 
     def _send(self, u: list[float], tick: int, armed: bool) -> None:
         us = max(tick, 0) * 1000
@@ -635,9 +692,8 @@ class OnboardNode:
                 m = self.truth_sub.poll()
                 if m is None:
                     return False
-                q = np.asarray(m.attitude_quaternion, dtype=float)
                 self._truth[int(round(m.time_usec / 1000))] = (
-                    quat_to_R(q), np.array([m.rollspeed, m.pitchspeed, m.yawspeed]))
+                    quat_to_R_entries(m.attitude_quaternion), (m.rollspeed, m.pitchspeed, m.yawspeed))
             truth = self._truth.pop(k)
             for kk in [kk for kk in self._truth if kk < k]:
                 del self._truth[kk]
@@ -703,12 +759,11 @@ class OnboardNode:
                 d["e_Omega"], d["e_R_tilde"], d["e_Omega_tilde"], d["e_Omega_norm"], d["e_Omega_hat_norm"],
                 d["e_Omega_tilde_norm"], d["q_hat"], d["Omega_hat"], d["q_d"], d["M"], d["f"],
                 d["controller"]), t)
-        if tel_tick and core.est is not None:
-            q = R_to_quat_fast(core.est.R_est)
-            Om = core.est.Omega_est
+        if tel_tick and core.x_est is not None:
+            q = quat_from_entries(*core.x_est.R)
+            Om = core.x_est.Omega
             self.publish(self._M.MAVLink_attitude_quaternion_message(
-                int(k), float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(Om[0]), float(Om[1]),
-                float(Om[2]), [0.0, 0.0, 0.0, 0.0]), t)
+                int(k), q[0], q[1], q[2], q[3], float(Om[0]), float(Om[1]), float(Om[2]), [0.0, 0.0, 0.0, 0.0]), t)
         if k % 1000 == 0:
             self.heartbeat(t)
             if k > 0:
@@ -731,7 +786,7 @@ class OnboardNode:
             "events": [f"{e.t:.3f} {e.text()}" for e in self.events],
             "state": self.core.sm.state.name,
             "link_dropped_ground_to_onboard": self.link_dropped(),
-            "estimator_rejected": 0 if self.core.est is None else self.core.est.n_rejected,
+            "estimator_rejected": 0 if self.core.x_est is None else self.core.x_est.n_rejected,
             **self.stats.summary(),
         }
 
@@ -810,6 +865,7 @@ def link_factory(profile_name: str | None, scenario: Any, seed: int):
 def run(args: argparse.Namespace) -> int:
 
     from geol1.protocols.shell import close_process, open_process
+
     from geol1.scenario import load_scenario
 
     if getattr(args, "hw", "sil") == "navio2":

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from geol1.config import positive
 
@@ -131,17 +131,33 @@ class SmState:
 def _go(s: SmState, i: Inputs, dst: State, kind: str, reason: str, sev: int | None, ev: list):
     ev.append(Event(i.t, kind, s.state, dst, reason, sev))
     fs = s.n_failsafes + (1 if kind == "failsafe" else 0)
-    return replace(s, state=dst, since=i.t, n_failsafes=fs)
+    return SmState(dst, i.t, s.last_setpoint, s.last_imu, fs)
 
 
 def step(s: SmState, i: Inputs, c: FailsafeConfig) -> tuple[SmState, list[Event]]:
     """Advance the state machine by one tick; returns the new state and the events it produced."""
+    return step_args(s, i.t, i.cmd, i.setpoint, i.imu_ok, i.imu_nonfinite, i.touchdown, c)
+
+
+_FLYING = State.FLYING
+
+
+def step_args(s: SmState, t: float, cmd: str | None, setpoint: bool, imu_ok: bool, imu_nonfinite: bool,
+              touchdown: bool, c: FailsafeConfig) -> tuple[SmState, list[Event]]:
+    """`step` with the `Inputs` fields as arguments (the 1 kHz loop: no Inputs built per tick)."""
     ev: list[Event] = []
-    if i.setpoint:
-        s = replace(s, last_setpoint=i.t)
-    if i.imu_ok:
-        s = replace(s, last_imu=i.t)
+    if setpoint or imu_ok:  # the state's clocks (frozen: a new state, not dataclasses.replace)
+        s = SmState(s.state, s.since, t if setpoint else s.last_setpoint, t if imu_ok else s.last_imu,
+                    s.n_failsafes)
     st = s.state
+    if st is _FLYING and cmd is None and imu_ok and not imu_nonfinite:
+        # the steady flight tick: only the setpoint timeout can fire (same test as below)
+        if t - s.last_setpoint > c.setpoint_timeout:
+            i = Inputs(t, cmd, setpoint, imu_ok, imu_nonfinite, touchdown)
+            reason = f"setpoint stream lost > {c.setpoint_timeout:g} s: holding level at hover thrust"
+            return _go(s, i, State.FAILSAFE_HOLD, "failsafe", reason, SEV_CRITICAL, ev), ev
+        return s, ev
+    i = Inputs(t, cmd, setpoint, imu_ok, imu_nonfinite, touchdown)
 
     # kill: from any state, first
     if i.cmd == "kill":
