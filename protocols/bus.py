@@ -219,6 +219,9 @@ class InProcNetwork:
     def __init__(self, clock: Clock | None = None) -> None:
         self.clock: Clock = clock if clock is not None else SimClock()
         self._subs: list[tuple[InProcBus, Subscription, Callable[[Sample], None] | None]] = []
+        # key -> the (subscription, callback) pairs whose expression matches it, in subscription
+        # order; rebuilt lazily after every subscribe/close (not in zenoh: its own routing tables)
+        self._routes: dict[str, tuple[tuple[Subscription, Callable[[Sample], None] | None], ...]] = {}
         self._tokens: dict[str, InProcBus] = {}
         self._watchers: list[tuple[InProcBus, str, Callable[[str, bool], None] | None]] = []
 
@@ -226,12 +229,21 @@ class InProcNetwork:
         return InProcBus(self, vehicle, process)
 
     def _deliver(self, key: str, frame: bytes, t_pub: float) -> None:
-        for _, sub, cb in list(self._subs):
-            if keys.intersects(sub.key_expr, key):
-                if cb is not None:
-                    cb(Sample(key, frame, t_pub, self.clock()))
-                else:
-                    sub._arrive(key, frame, t_pub)
+        route = self._routes.get(key)
+        if route is None:
+            route = tuple((sub, cb) for _, sub, cb in self._subs if keys.intersects(sub.key_expr, key))
+            if len(self._routes) >= 4096:  # bounded, whatever keys a caller invents
+                self._routes = {}
+            self._routes[key] = route
+        for sub, cb in route:  # a snapshot: subscribing or closing during delivery acts next time
+            if cb is not None:
+                cb(Sample(key, frame, t_pub, self.clock()))
+            else:
+                sub._arrive(key, frame, t_pub)
+
+    def _set_subs(self, subs: list[tuple[InProcBus, Subscription, Callable[[Sample], None] | None]]) -> None:
+        self._subs = subs
+        self._routes = {}
 
     def _token(self, k: str, owner: InProcBus, alive: bool) -> None:
         if alive:
@@ -265,7 +277,7 @@ class InProcBus(Bus):
             raise ValueError("subscribe: a callback subscription cannot have a link emulator")
         lat = keys.qos_for(key_expr).latest if latest is None else latest
         sub = Subscription(key_expr, latest=lat, link=link, clock=self.clock)
-        self.net._subs.append((self, sub, callback))
+        self.net._set_subs([*self.net._subs, (self, sub, callback)])
         return sub
 
     def watch_alive(self, key_expr: str = keys.ALL_ALIVE,
@@ -285,7 +297,7 @@ class InProcBus(Bus):
         if self._closed:
             return
         self._closed = True
-        self.net._subs = [s for s in self.net._subs if s[0] is not self]
+        self.net._set_subs([s for s in self.net._subs if s[0] is not self])
         self.net._watchers = [w for w in self.net._watchers if w[0] is not self]
         self.net._token(self.alive_key, self, False)
 

@@ -272,3 +272,29 @@ def test_bad_frames_on_a_subscription_are_counted_and_reported_in_link_stats():
     ls = Codec().decode(Codec().encode(sub.link_stats(time_usec=5)))
     assert (ls.delivered, ls.malformed, ls.invalid, ls.rejected) == (2, 2, 1, 0)
     assert ls.link == "geol1/quad0/ground/GEOL1_THRUST_SETPOINT"
+
+
+def test_inproc_routes_follow_subscribe_and_close_in_subscription_order():
+    """The network caches which subscriptions a key reaches; the cache must follow every
+    subscribe and close, and keep subscription order (the logger's callback sees frames first
+    when it subscribed first)."""
+    net = InProcNetwork(SimClock())
+    pub, b1, b2 = net.bus("quad0", "plant"), net.bus("quad0", "onboard"), net.bus("quad0", "logger")
+    order = []
+    b2.subscribe("geol1/**", callback=lambda s: order.append(("log", s.frame)))
+    s1 = b1.subscribe("geol1/quad0/plant/HIL_SENSOR", latest=False)
+    k = pub.key("HIL_SENSOR")
+    pub.publish(k, b"one")
+    pub.publish(pub.key("HEARTBEAT"), b"hb")  # reaches only the logger
+    late = b1.subscribe("geol1/quad0/*/HIL_SENSOR", latest=False)  # after the route was cached
+    pub.publish(k, b"two")
+    assert [s.frame for s in s1.drain()] == [b"one", b"two"]
+    assert [s.frame for s in late.drain()] == [b"two"]
+    assert order == [("log", b"one"), ("log", b"hb"), ("log", b"two")]
+    b2.close()  # the logger's callback is no longer reached
+    pub.publish(k, b"three")
+    assert order[-1] == ("log", b"two") and [s.frame for s in late.drain()] == [b"three"]
+    assert [s.frame for s in s1.drain()] == [b"three"]
+    b1.close()
+    pub.publish(k, b"four")
+    assert s1.drain() == [] and late.drain() == []
