@@ -38,7 +38,9 @@ Bad input (or a non-finite moment from the singular kinematics): M = 0, previous
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 
@@ -46,59 +48,120 @@ from geol1.config import require
 from geol1.onboard.attitude.l1 import L1Gains, _solve3, lowpass_step, proj_ball, proj_gamma
 from geol1.onboard.attitude.pd import T, mv
 from geol1.onboard.attitude.types import AttitudeMeas, AttitudeRef, sanitize
-from geol1.so3 import Psi, R_to_euler_zyx, e_Omega, e_R, euler_zyx_to_R
-
-SO3_SLOTS: tuple[int, ...] = ()
-
+from geol1.so3 import Psi, R_to_euler_zyx, e_Omega, e_R, euler_zyx_to_R, exp, hat
 
 KINEMATICS = ("exact", "small_angle")
+REFERENCES = ("so3", "euler")
 
 
 @dataclass(frozen=True)
 class EulerL1Gains(L1Gains):
     """Same fields and defaults as `L1Gains`; `scheme` in implicit | semi_implicit | euler.
 
+    `reference`: "so3" (default) or "euler", see the module docstring.
     `kinematics`: "exact" (default) maps through W(eta) and W_dot as in the module docstring;
     "small_angle" is the common near-hover Euler model (eta_dot = Omega, W = I, W_dot = 0, also for
     the desired trajectory), offered for comparison.
     """
 
     kinematics: str = "exact"
+    reference: str = "so3"  # where the reference model evolves; module docstring
 
     def __post_init__(self) -> None:
         super().__post_init__()
         require(self.scheme != "pwc", "scheme", "pwc is not offered for the Euler L1 law")
         require(self.kinematics in KINEMATICS, "kinematics",
                 f"must be one of {KINEMATICS}, got {self.kinematics!r}")
+        require(self.reference in REFERENCES, "reference",
+                f"must be one of {REFERENCES}, got {self.reference!r}")
 
 
 @dataclass(frozen=True)
 class EulerL1State:
-    """eta_hat, eta_hat_dot (rad, rad/s; reference model, unwrapped), sigma_hat, sigma_f (N m)."""
+    """reference = "euler": eta_hat, eta_hat_dot (rad, rad/s; reference model in Euler coordinates,
+    unwrapped), sigma_hat, sigma_f (N m)."""
 
     eta_hat: np.ndarray
     eta_hat_dot: np.ndarray
     sigma_hat: np.ndarray
     sigma_f: np.ndarray
 
+    SO3_SLOTS: ClassVar[tuple[int, ...]] = ()
+
 
 @dataclass(frozen=True)
-class EulerL1Telemetry:
-    """Geometric errors for comparison (e_R, e_Omega, Psi vs R_d; R_hat = R(eta_hat)) and the law's own."""
+class EulerL1SO3State:
+    """reference = "so3": reference model R_hat (..., 3, 3) (body -> inertial) and body rate
+    Omega_hat (..., 3) rad/s, on SO(3) as eq:R_ref, eq:Om_ref; sigma_hat, sigma_f (N m)."""
 
-    e_R: np.ndarray
-    e_Omega: np.ndarray
-    Psi: np.ndarray
-    mu: np.ndarray  # the moment-space mu of eq:Mactual equivalent to M (for theta of eq:theta_def)
     R_hat: np.ndarray
-    Psi_hat: np.ndarray
-    Psi_tilde: np.ndarray
-    e_Omega_hat_norm: np.ndarray
-    e_Omega_tilde_norm: np.ndarray
-    e_eta_tilde: np.ndarray
-    theta_hat: np.ndarray  # sigma_hat
-    theta_f: np.ndarray  # sigma_f
-    valid: np.ndarray
+    Omega_hat: np.ndarray
+    sigma_hat: np.ndarray
+    sigma_f: np.ndarray
+
+    SO3_SLOTS: ClassVar[tuple[int, ...]] = (0,)  # R_hat, for the integrator
+
+
+class EulerL1Telemetry:
+    """Geometric errors for comparison (e_R, e_Omega, Psi vs R_d; Psi_hat, Psi_tilde of R_hat) and
+    the law's own: mu (N m, the moment-space mu of eq:Mactual equivalent to M, for theta of
+    eq:theta_def), R_hat (reference model's attitude), e_Omega_hat_norm, e_Omega_tilde_norm (rad/s),
+    e_eta_tilde (rad), theta_hat = sigma_hat, theta_f = sigma_f (N m), valid.
+
+    Every field but e_eta_tilde, theta_hat, theta_f and valid is computed on first access (a 1 kHz
+    loop that logs at 100 Hz reads it one tick in ten; `# not in paper`, pure speed).
+    """
+
+    def __init__(self, s, meas: AttitudeMeas, ref: AttitudeRef, e_eta_tilde, M, J, ok):
+        self._s, self._meas, self._ref, self._M, self._J = s, meas, ref, M, J
+        self.e_eta_tilde, self.theta_hat, self.theta_f, self.valid = e_eta_tilde, s.sigma_hat, s.sigma_f, ok
+
+    @cached_property
+    def R_hat(self) -> np.ndarray:
+        s = self._s
+        if isinstance(s, EulerL1SO3State):
+            return s.R_hat
+        return euler_zyx_to_R(s.eta_hat[..., 0], s.eta_hat[..., 1], s.eta_hat[..., 2])
+
+    @cached_property
+    def _Omega_hat(self) -> np.ndarray:
+        s = self._s
+        return s.Omega_hat if isinstance(s, EulerL1SO3State) else mv(W_mat(s.eta_hat), s.eta_hat_dot)
+
+    @cached_property
+    def e_R(self) -> np.ndarray:
+        return e_R(self._meas.R, self._ref.R_d)
+
+    @cached_property
+    def e_Omega(self) -> np.ndarray:
+        return e_Omega(self._meas.R, self._meas.Omega, self._ref.R_d, self._ref.Omega_d)
+
+    @cached_property
+    def Psi(self) -> np.ndarray:
+        return Psi(self._meas.R, self._ref.R_d)
+
+    @cached_property
+    def mu(self) -> np.ndarray:
+        R, Omega, ref, J = self._meas.R, self._meas.Omega, self._ref, self._J
+        RtRd = T(R) @ ref.R_d
+        return (self._M - np.cross(Omega, mv(J, Omega))
+                + mv(J, np.cross(Omega, mv(RtRd, ref.Omega_d)) - mv(RtRd, ref.dOmega_d)))
+
+    @cached_property
+    def Psi_hat(self) -> np.ndarray:
+        return Psi(self.R_hat, self._ref.R_d)
+
+    @cached_property
+    def Psi_tilde(self) -> np.ndarray:
+        return Psi(self.R_hat, self._meas.R)
+
+    @cached_property
+    def e_Omega_hat_norm(self) -> np.ndarray:
+        return np.linalg.norm(e_Omega(self.R_hat, self._Omega_hat, self._ref.R_d, self._ref.Omega_d), axis=-1)
+
+    @cached_property
+    def e_Omega_tilde_norm(self) -> np.ndarray:
+        return np.linalg.norm(self._Omega_hat - mv(T(self.R_hat) @ self._meas.R, self._meas.Omega), axis=-1)
 
 
 def W_mat(eta: np.ndarray) -> np.ndarray:
@@ -132,60 +195,121 @@ def W_dot(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def init(R_hat: np.ndarray, Omega_hat: np.ndarray | None = None) -> EulerL1State:
-    """Reference model at the angles of R_hat, rates W^-1 Omega_hat; estimates zero."""
-    R_hat = np.asarray(R_hat, dtype=float)
+def _trig(eta: np.ndarray):
+    """(cos phi, sin phi, cos theta, sin theta) of ZYX angles (..., 3)."""
+    ph, th = eta[..., 0], eta[..., 1]
+    return np.cos(ph), np.sin(ph), np.cos(th), np.sin(th)
+
+
+# By components (the batched sweep's hot path; tested equal to W_mat, W_inv, W_dot):
+
+
+def W_apply(tr, v: np.ndarray) -> np.ndarray:
+    """W(eta) v, tr = _trig(eta)."""
+    cp, sp, ct, st = tr
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([v0 - st * v2, cp * v1 + sp * ct * v2, cp * ct * v2 - sp * v1], -1)
+
+
+def W_inv_apply(tr, v: np.ndarray) -> np.ndarray:
+    """W(eta)^-1 v, tr = _trig(eta) (singular at pitch +-pi/2)."""
+    cp, sp, ct, st = tr
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    q = (sp * v1 + cp * v2) / ct
+    return np.stack([v0 + st * q, cp * v1 - sp * v2, q], -1)
+
+
+def W_dot_apply(tr, eta_dot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """W_dot(eta, eta_dot) v, tr = _trig(eta)."""
+    cp, sp, ct, st = tr
+    dph, dth = eta_dot[..., 0], eta_dot[..., 1]
+    v1, v2 = v[..., 1], v[..., 2]
+    a, b = ct * dph, st * dth
+    return np.stack([-ct * dth * v2, cp * (a * v2) - sp * (dph * v1 + b * v2),
+                     -cp * (dph * v1 + b * v2) - sp * (a * v2)], -1)
+
+
+def _Jv(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J v for one shared 3x3 J (a BLAS product) or a batch of them."""
+    return v @ J.T if J.ndim == 2 else mv(J, v)
+
+
+def init(R_hat: np.ndarray, Omega_hat: np.ndarray | None = None,
+         g: EulerL1Gains | None = None) -> EulerL1State | EulerL1SO3State:
+    """Reference model at R_hat (body rate Omega_hat, rad/s; default at rest); estimates zero.
+
+    The state type follows `g.reference` (default gains: "so3"): `EulerL1SO3State(R_hat, Omega_hat)`
+    for "so3", `EulerL1State(eta(R_hat), W^-1 Omega_hat)` for "euler".
+    """
+    reference = EulerL1Gains().reference if g is None else g.reference
+    R_hat = np.array(R_hat, dtype=float)
+    z = np.zeros(R_hat.shape[:-1])
+    Om = z.copy() if Omega_hat is None else np.broadcast_to(np.asarray(Omega_hat, float), z.shape).copy()
+    if reference == "so3":
+        return EulerL1SO3State(R_hat, Om, z.copy(), z.copy())
     eta = R_to_euler_zyx(R_hat)
-    Om = np.zeros(eta.shape) if Omega_hat is None else np.broadcast_to(Omega_hat, eta.shape)
-    return EulerL1State(eta, mv(W_inv(eta), Om), np.zeros(eta.shape), np.zeros(eta.shape))
+    return EulerL1State(eta, W_inv_apply(_trig(eta), Om), z.copy(), z.copy())
+
+
+def _check_state(s, g: L1Gains) -> None:
+    want = EulerL1SO3State if getattr(g, "reference", "so3") == "so3" else EulerL1State
+    if not isinstance(s, want):
+        raise ValueError(f"reference={getattr(g, 'reference', 'so3')!r} needs a {want.__name__}, "
+                         f"got {type(s).__name__} (build it with euler_l1.init(R_hat, g=gains))")
 
 
 def _desired(ref: AttitudeRef, small_angle: bool = False):
     eta_d = R_to_euler_zyx(ref.R_d)
     if small_angle:
         return eta_d, ref.Omega_d, ref.dOmega_d
-    Wi = W_inv(eta_d)
-    eta_d_dot = mv(Wi, ref.Omega_d)
-    eta_d_ddot = mv(Wi, ref.dOmega_d - mv(W_dot(eta_d, eta_d_dot), eta_d_dot))
+    tr = _trig(eta_d)
+    eta_d_dot = W_inv_apply(tr, ref.Omega_d)
+    eta_d_ddot = W_inv_apply(tr, ref.dOmega_d - W_dot_apply(tr, eta_d_dot, eta_d_dot))
     return eta_d, eta_d_dot, eta_d_ddot
 
 
-def _law(s: EulerL1State, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J, J_inv):
+def _ref_angles(s, small: bool):
+    """(eta_hat, eta_hat_dot, trig) of the reference model: its own unwrapped coordinates ("euler"),
+    or measured from R_hat and Omega_hat like the true model's ("so3": wrapped, eta_dot = W^-1 Omega)."""
+    if isinstance(s, EulerL1SO3State):
+        eta_hat = R_to_euler_zyx(s.R_hat)
+        tr = _trig(eta_hat)
+        return eta_hat, (s.Omega_hat if small else W_inv_apply(tr, s.Omega_hat)), tr
+    return s.eta_hat, s.eta_hat_dot, None
+
+
+def _Omega_dot(tr, eta_dot, eta_ddot, small: bool):
+    """Body angular acceleration of a given Euler-angle acceleration: W eta_ddot + W_dot eta_dot
+    (tr = _trig(eta))."""
+    if small:
+        return eta_ddot
+    return W_apply(tr, eta_ddot) + W_dot_apply(tr, eta_dot, eta_dot)
+
+
+def _law(s, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J, J_inv):
     R, Omega = meas.R, meas.Omega
     small = getattr(g, "kinematics", "exact") == "small_angle"
     eta = R_to_euler_zyx(R)
-    eta_dot = Omega if small else mv(W_inv(eta), Omega)
+    tr = _trig(eta)
+    eta_dot = Omega if small else W_inv_apply(tr, Omega)
+    eta_hat, eta_hat_dot, tr_hat = _ref_angles(s, small)
     eta_d, eta_d_dot, eta_d_ddot = _desired(ref, small)
-    e_eta_h = s.eta_hat - eta_d  # plain differences of angles
-    e_w_h = s.eta_hat_dot - eta_d_dot
-    e_eta_t = s.eta_hat - eta
-    e_w_t = s.eta_hat_dot - eta_dot
-    base = mv(J, eta_d_ddot) - g.k_R_hat * e_eta_h - g.k_Omega_tilde * e_w_h
+    e_eta_h = eta_hat - eta_d  # plain differences of angles
+    e_w_h = eta_hat_dot - eta_d_dot
+    e_eta_t = eta_hat - eta
+    e_w_t = eta_hat_dot - eta_dot
+    base = _Jv(J, eta_d_ddot) - g.k_R_hat * e_eta_h - g.k_Omega_tilde * e_w_h
     mu_hat = base + s.sigma_hat - s.sigma_f
     mu_e = base - s.sigma_f + g.k_R_tilde * e_eta_t + g.k_Omega_tilde * e_w_t
-    JOm = mv(J, Omega)
+    JOm = _Jv(J, Omega)
     if small:
         M = np.cross(Omega, JOm) + mu_e
     else:
-        M = np.cross(Omega, JOm) + mv(J, mv(W_mat(eta), mv(J_inv, mu_e)) + mv(W_dot(eta, eta_dot), eta_dot))
-    y = -(e_w_t + g.c * mv(T(J_inv), e_eta_t))
-    return dict(eta=eta, eta_dot=eta_dot, eta_d=eta_d, eta_d_dot=eta_d_dot, eta_d_ddot=eta_d_ddot,
-                e_eta_h=e_eta_h, e_w_h=e_w_h, e_eta_t=e_eta_t, e_w_t=e_w_t, mu_hat=mu_hat, M=M, y=y)
-
-
-def _tel(s, meas, ref, d, M, J, ok) -> EulerL1Telemetry:
-    R, Omega = meas.R, meas.Omega
-    R_hat = euler_zyx_to_R(s.eta_hat[..., 0], s.eta_hat[..., 1], s.eta_hat[..., 2])
-    Om_hat = mv(W_mat(s.eta_hat), s.eta_hat_dot)
-    eOm = e_Omega(R, Omega, ref.R_d, ref.Omega_d)
-    RtRd = T(R) @ ref.R_d
-    mu = M - np.cross(Omega, mv(J, Omega)) + mv(J, np.cross(Omega, mv(RtRd, ref.Omega_d)) - mv(RtRd, ref.dOmega_d))
-    return EulerL1Telemetry(
-        e_R=e_R(R, ref.R_d), e_Omega=eOm, Psi=Psi(R, ref.R_d), mu=mu, R_hat=R_hat,
-        Psi_hat=Psi(R_hat, ref.R_d), Psi_tilde=Psi(R_hat, R),
-        e_Omega_hat_norm=np.linalg.norm(e_Omega(R_hat, Om_hat, ref.R_d, ref.Omega_d), axis=-1),
-        e_Omega_tilde_norm=np.linalg.norm(Om_hat - mv(T(R_hat) @ R, Omega), axis=-1),
-        e_eta_tilde=d["e_eta_t"], theta_hat=s.sigma_hat, theta_f=s.sigma_f, valid=ok)
+        M = np.cross(Omega, JOm) + _Jv(J, W_apply(tr, _Jv(J_inv, mu_e)) + W_dot_apply(tr, eta_dot, eta_dot))
+    y = -(e_w_t + g.c * _Jv(T(J_inv), e_eta_t))
+    return dict(eta=eta, eta_dot=eta_dot, eta_hat=eta_hat, eta_hat_dot=eta_hat_dot, tr_hat=tr_hat, eta_d=eta_d,
+                eta_d_dot=eta_d_dot, eta_d_ddot=eta_d_ddot, e_eta_h=e_eta_h, e_w_h=e_w_h, e_eta_t=e_eta_t,
+                e_w_t=e_w_t, mu_hat=mu_hat, M=M, y=y, small=small)
 
 
 def _guard(ok, M):
@@ -193,38 +317,118 @@ def _guard(ok, M):
     return ok, np.where(ok[..., None], M, 0.0)
 
 
-def _keep(ok, new: EulerL1State, old: EulerL1State) -> EulerL1State:
-    k = ok[..., None]
-    return EulerL1State(*(np.where(k, a, b) for a, b in zip(
-        (new.eta_hat, new.eta_hat_dot, new.sigma_hat, new.sigma_f),
-        (old.eta_hat, old.eta_hat_dot, old.sigma_hat, old.sigma_f))))
+def _keep(ok, new, old):
+    """Per batch element: `new` where ok, else `old` (same state type)."""
+    if np.all(ok):
+        return new
+    out = []
+    for f in fields(new):
+        a, b = getattr(new, f.name), getattr(old, f.name)
+        k = ok.reshape(ok.shape + (1,) * (a.ndim - ok.ndim))
+        out.append(np.where(k, a, b))
+    return type(new)(*out)
 
 
-def deriv(s: EulerL1State, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J: np.ndarray,
+def _finite(s) -> np.ndarray:
+    ok = None
+    for f in fields(s):
+        a = getattr(s, f.name)
+        v = np.all(np.isfinite(a.reshape(a.shape[: a.ndim - (2 if f.name == "R_hat" else 1)] + (-1,))), -1)
+        ok = v if ok is None else ok & v
+    return ok
+
+
+def deriv(s, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J: np.ndarray,
           J_inv: np.ndarray | None = None):
-    """Continuous semantics: (s_dot, M, tel)."""
+    """Continuous semantics: (s_dot, M, tel); s_dot has the type of s ("so3": R_hat_dot = R_hat
+    Omega_hat^ in the 3x3 embedding, Omega_hat_dot = W(eta_hat) J^-1 mu_hat + W_dot eta_hat_dot)."""
+    _check_state(s, g)
     J_inv = np.linalg.inv(J) if J_inv is None else J_inv
     meas, ref, ok = sanitize(meas, ref)
     with np.errstate(all="ignore"):
         d = _law(s, meas, ref, g, J, J_inv)
-        sd = EulerL1State(s.eta_hat_dot, mv(J_inv, d["mu_hat"]), proj_gamma(s.sigma_hat, d["y"], g),
-                          g.a * (s.sigma_hat - s.sigma_f))
-    ok, M = _guard(ok & np.all(np.isfinite(sd.eta_hat_dot) & np.isfinite(sd.sigma_hat), -1), d["M"])
-    z = np.zeros_like(s.eta_hat)
-    return _keep(ok, sd, EulerL1State(z, z, z, z)), M, _tel(s, meas, ref, d, M, J, ok)
+        eta_hat_ddot = mv(J_inv, d["mu_hat"])
+        sig_dot = proj_gamma(s.sigma_hat, d["y"], g)
+        sf_dot = g.a * (s.sigma_hat - s.sigma_f)
+        if isinstance(s, EulerL1SO3State):
+            # eq:R_ref, eq:Om_ref with M_hat = Omega_hat x J Omega_hat + J (W J^-1 mu_hat + W_dot eta_hat_dot)
+            sd = EulerL1SO3State(s.R_hat @ hat(s.Omega_hat),
+                                 _Omega_dot(d["tr_hat"], d["eta_hat_dot"], eta_hat_ddot, d["small"]),
+                                 sig_dot, sf_dot)
+        else:
+            sd = EulerL1State(s.eta_hat_dot, eta_hat_ddot, sig_dot, sf_dot)
+    ok, M = _guard(ok & _finite(sd), d["M"])
+    zero = type(sd)(*(np.zeros_like(getattr(sd, f.name)) for f in fields(sd)))
+    return _keep(ok, sd, zero), M, EulerL1Telemetry(s, meas, ref, d["e_eta_t"], M, J, ok)
 
 
-def step(s: EulerL1State, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J: np.ndarray,
+def _implicit_pair(d, eta_hat_dot, s, g: L1Gains, J, J_inv, h: float):
+    """Backward Euler of the stiff (eta_hat_dot, sigma_hat) pair, angles frozen over the tick:
+    (J + h k_Omega_tilde I + h^2 Gamma I) w+ = rhs; returns (w+, sigma_hat+), sigma_hat+ projected
+    (when it clips, w+ is recomputed with the clipped sigma_hat+)."""
+    G = g.Gamma
+    I = np.eye(3)
+    A = J + (h * g.k_Omega_tilde + h * h * G) * I
+    base = _Jv(J, d["eta_d_ddot"]) - g.k_R_hat * d["e_eta_h"] + g.k_Omega_tilde * d["eta_d_dot"]
+    w_t = d["eta_dot"] - g.c * _Jv(T(J_inv), d["e_eta_t"])
+    rhs = _Jv(J, eta_hat_dot) + h * (base - s.sigma_f) + h * (s.sigma_hat + h * G * w_t)
+    w = _solve3(A, rhs)
+    sig_raw = s.sigma_hat + h * G * (w_t - w)
+    sig = proj_ball(sig_raw, g)
+    clipped = np.linalg.norm(sig_raw, axis=-1) > g.theta_max
+    if np.any(clipped):
+        A2 = J + h * g.k_Omega_tilde * I
+        rhs2 = _Jv(J, eta_hat_dot) + h * (base - s.sigma_f + sig)
+        w2 = _solve3(A2, rhs2)
+        w = np.where(clipped[..., None], w2, w)
+    return w, sig
+
+
+def _step_so3(s: EulerL1SO3State, meas, ref, d, g: L1Gains, J, J_inv, dt: float) -> EulerL1SO3State:
+    """One tick of the reference model on SO(3) (eq:R_ref, eq:Om_ref) driven by the Euler-angle
+    M_hat, in the same schemes as the Euler-coordinate model and as `l1` (R_hat+ = R_hat exp(dt Omega))."""
+    small = d["small"]
+    if g.scheme == "euler":
+        sig = proj_ball(s.sigma_hat + dt * proj_gamma(s.sigma_hat, d["y"], g), g)
+        Om = s.Omega_hat + dt * _Omega_dot(d["tr_hat"], d["eta_hat_dot"], _Jv(J_inv, d["mu_hat"]), small)
+        return EulerL1SO3State(s.R_hat @ exp(dt * s.Omega_hat), Om, sig,
+                               lowpass_step(s.sigma_f, s.sigma_hat, g.a, dt))
+    if g.scheme == "semi_implicit":
+        n = g.substeps
+        hh = dt / n
+        x = s
+        for _ in range(n):
+            dd = _law(x, meas, ref, g, J, J_inv)
+            Om = x.Omega_hat + hh * _Omega_dot(dd["tr_hat"], dd["eta_hat_dot"], _Jv(J_inv, dd["mu_hat"]), small)
+            Rh = x.R_hat @ exp(hh * Om)
+            eta_h = R_to_euler_zyx(Rh)
+            w = Om if small else W_inv_apply(_trig(eta_h), Om)
+            y = -((w - dd["eta_dot"]) + g.c * _Jv(T(J_inv), eta_h - dd["eta"]))
+            sig = proj_ball(x.sigma_hat + hh * proj_gamma(x.sigma_hat, y, g), g)
+            x = EulerL1SO3State(Rh, Om, sig, lowpass_step(x.sigma_f, sig, g.a, hh))
+        return x
+    # implicit: w+ in Euler rates at the tick's angles, mapped to Omega_hat+ through
+    # Omega_hat_dot = W (w+ - eta_hat_dot) / dt + W_dot eta_hat_dot (the same M_hat as deriv)
+    ehd = d["eta_hat_dot"]
+    w, sig = _implicit_pair(d, ehd, s, g, J, J_inv, dt)
+    Om = s.Omega_hat + dt * _Omega_dot(d["tr_hat"], ehd, (w - ehd) / dt, small)
+    return EulerL1SO3State(s.R_hat @ exp(dt * Om), Om, sig, lowpass_step(s.sigma_f, sig, g.a, dt))
+
+
+def step(s, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J: np.ndarray,
          dt: float, J_inv: np.ndarray | None = None):
-    """Discrete semantics (one tick); the stiff eta_hat_dot-sigma_hat pair as in `l1` (default implicit:
-    (J + dt k_Omega_tilde I + dt^2 Gamma I) eta_hat_dot+ = rhs)."""
+    """Discrete semantics (one tick); the stiff reference-rate/sigma_hat pair as in `l1` (default
+    implicit: (J + dt k_Omega_tilde I + dt^2 Gamma I) eta_hat_dot+ = rhs)."""
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    _check_state(s, g)
     J_inv = np.linalg.inv(J) if J_inv is None else J_inv
     meas, ref, ok = sanitize(meas, ref)
     with np.errstate(all="ignore"):
         d = _law(s, meas, ref, g, J, J_inv)
-        if g.scheme == "euler":
+        if isinstance(s, EulerL1SO3State):
+            new = _step_so3(s, meas, ref, d, g, J, J_inv, dt)
+        elif g.scheme == "euler":
             sig = proj_ball(s.sigma_hat + dt * proj_gamma(s.sigma_hat, d["y"], g), g)
             new = EulerL1State(s.eta_hat + dt * s.eta_hat_dot, s.eta_hat_dot + dt * mv(J_inv, d["mu_hat"]),
                                sig, lowpass_step(s.sigma_f, s.sigma_hat, g.a, dt))
@@ -241,22 +445,7 @@ def step(s: EulerL1State, meas: AttitudeMeas, ref: AttitudeRef, g: L1Gains, J: n
                 x = EulerL1State(eta_h, w, sig, lowpass_step(x.sigma_f, sig, g.a, hh))
             new = x
         else:  # implicit
-            h, G = dt, g.Gamma
-            I = np.eye(3)
-            A = J + (h * g.k_Omega_tilde + h * h * G) * I
-            base = mv(J, d["eta_d_ddot"]) - g.k_R_hat * d["e_eta_h"] + g.k_Omega_tilde * d["eta_d_dot"]
-            w_t = d["eta_dot"] - g.c * mv(T(J_inv), d["e_eta_t"])
-            rhs = mv(J, s.eta_hat_dot) + h * (base - s.sigma_f) + h * (s.sigma_hat + h * G * w_t)
-            w = _solve3(A, rhs)
-            sig_raw = s.sigma_hat + h * G * (w_t - w)
-            sig = proj_ball(sig_raw, g)
-            clipped = np.linalg.norm(sig_raw, axis=-1) > g.theta_max
-            if np.any(clipped):
-                A2 = J + h * g.k_Omega_tilde * I
-                rhs2 = mv(J, s.eta_hat_dot) + h * (base - s.sigma_f + sig)
-                w2 = _solve3(A2, rhs2)
-                w = np.where(clipped[..., None], w2, w)
-            new = EulerL1State(s.eta_hat + h * w, w, sig, lowpass_step(s.sigma_f, sig, g.a, h))
-    fin = np.all(np.isfinite(new.eta_hat) & np.isfinite(new.eta_hat_dot) & np.isfinite(new.sigma_hat), -1)
-    ok, M = _guard(ok & fin, d["M"])
-    return _keep(ok, new, s), M, _tel(s, meas, ref, d, M, J, ok)
+            w, sig = _implicit_pair(d, s.eta_hat_dot, s, g, J, J_inv, dt)
+            new = EulerL1State(s.eta_hat + dt * w, w, sig, lowpass_step(s.sigma_f, sig, g.a, dt))
+    ok, M = _guard(ok & _finite(new), d["M"])
+    return _keep(ok, new, s), M, EulerL1Telemetry(s, meas, ref, d["e_eta_t"], M, J, ok)
