@@ -106,19 +106,88 @@ def _cross(a, b):
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def attitude_derivative(R, Omega, M, theta_t, p: PlantParams):
+@dataclass(frozen=True)
+class PlantBatch:
+    """Several plants of one vehicle along the first batch axis of a batched `run_attitude`:
+    element [i, ...] of the run flies plants[i] (e.g. the sweep's three added masses in one state).
+
+    Derived (read-only): J_true, J_true_inv (k, 3, 3) kg m^2; mg_r = m_a g r_a (k, 3) N m (the
+    gravity moment's arm, body); m_true (k,) kg.
+    """
+
+    plants: tuple[PlantParams, ...]
+
+    def __post_init__(self) -> None:
+        ps = tuple(self.plants)
+        if not ps:
+            raise ValueError("PlantBatch: needs at least one plant")
+        v = ps[0].vehicle
+        if any(q.vehicle != v for q in ps):
+            raise ValueError("PlantBatch: every plant must share one vehicle (the law's nominal J)")
+        object.__setattr__(self, "plants", ps)
+        object.__setattr__(self, "J_true", np.stack([q.J_true for q in ps]))
+        object.__setattr__(self, "J_true_inv", np.stack([q.J_true_inv for q in ps]))
+        object.__setattr__(self, "mg_r", np.stack([q.added.m_a * v.g * np.asarray(q.added.r_a, float) for q in ps]))
+        object.__setattr__(self, "m_true", np.array([q.m_true for q in ps]))
+
+    @property
+    def vehicle(self):
+        return self.plants[0].vehicle
+
+    def __len__(self) -> int:
+        return len(self.plants)
+
+    def per_element(self, a: np.ndarray, batch_ndim: int) -> np.ndarray:
+        """A per-plant array (k, ...) reshaped to broadcast against a batch of rank batch_ndim."""
+        return a.reshape((len(self),) + (1,) * (batch_ndim - 1) + a.shape[1:])
+
+
+def _check_plant_batch(p, batch: tuple[int, ...]) -> None:
+    if isinstance(p, PlantBatch) and (not batch or batch[0] != len(p)):
+        raise ValueError(f"PlantBatch of {len(p)} plants needs a batch whose first axis is {len(p)}, "
+                         f"got batch shape {batch}")
+
+
+def gravity_moment_of(R: np.ndarray, p) -> np.ndarray:
+    """m_a g (r_a x R^T e3) (N m, body) for a PlantParams or a PlantBatch (sim_plant.dynamics.gravity_moment)."""
+    if isinstance(p, PlantBatch):
+        return _cross(p.per_element(p.mg_r, R.ndim - 2), R[..., 2, :])
+    return gravity_moment(R, p)
+
+
+def _plant_consts(p):
+    """(J_true^T, J_true^-T, mg_r) shaped for `attitude_derivative` (per plant for a PlantBatch)."""
+    if isinstance(p, PlantBatch):
+        return p.J_true.transpose(0, 2, 1), p.J_true_inv.transpose(0, 2, 1), p.mg_r[:, None, :]
+    return p.J_true.T, p.J_true_inv.T, (p.added.m_a * p.vehicle.g) * np.asarray(p.added.r_a, float)
+
+
+def attitude_derivative(R, Omega, M, theta_t, p, consts=None):
     """eq:R_real, eq:Omega_real: (R_dot, Omega_dot) with J_true and theta_e (same as dynamics.derivative).
 
     Written by components for the batched sweep (tested equal to sim_plant.dynamics.derivative).
+    `p`: PlantParams, or a PlantBatch (then the batch's first axis runs over its plants).
+    `consts`: `_plant_consts(p)`, precomputed by a caller in a loop.
     """
-    JOm = Omega @ p.J_true.T
-    b = R[..., 2, :]  # R^T e3
-    tau = M - _cross(Omega, JOm) + theta_t + (p.added.m_a * p.vehicle.g) * _cross(p.added.r_a, b)
+    JtT, JtiT, mgr = _plant_consts(p) if consts is None else consts
+    batched = isinstance(p, PlantBatch)
+    shp = Omega.shape
+    if batched:  # (k, n, 3) @ (k, 3, 3): one small GEMM per plant
+        k = shp[0]
+        JOm = (Omega.reshape(k, -1, 3) @ JtT).reshape(shp)
+        b = R[..., 2, :].reshape(k, -1, 3)  # R^T e3
+        grav = _cross(mgr, b).reshape(shp)
+    else:
+        JOm = Omega @ JtT
+        grav = _cross(mgr, R[..., 2, :])
+    tau = M - _cross(Omega, JOm) + theta_t + grav
     w0, w1, w2 = Omega[..., None, 0], Omega[..., None, 1], Omega[..., None, 2]
     c0, c1, c2 = R[..., :, 0], R[..., :, 1], R[..., :, 2]
     # R hat(w): column 0 = c1 w2 - c2 w1, column 1 = c2 w0 - c0 w2, column 2 = c0 w1 - c1 w0
     R_dot = np.stack([c1 * w2 - c2 * w1, c2 * w0 - c0 * w2, c0 * w1 - c1 * w0], axis=-1)
-    return R_dot, tau @ p.J_true_inv.T
+    if batched:
+        return R_dot, (tau.reshape(k, -1, 3) @ JtiT).reshape(shp)
+    return R_dot, tau @ JtiT
 
 
 def _saturate(M, M_max):
@@ -149,7 +218,8 @@ def _log_attitude(log, t, R, Omega, ref, s, tel, M, theta_e, p: PlantParams, J, 
     nan3 = np.full(np.shape(Omega), np.nan)
     R_hat = getattr(s, "R_hat", None)
     e_Om = np.linalg.norm(tel.e_Omega, axis=-1)
-    theta = l1.true_theta(tel.mu, R, Omega, ref.R_d, ref.Omega_d, ref.dOmega_d, J, p.J_true, theta_e)
+    J_true = p.per_element(p.J_true, np.ndim(R) - 2) if isinstance(p, PlantBatch) else p.J_true
+    theta = l1.true_theta(tel.mu, R, Omega, ref.R_d, ref.Omega_d, ref.dOmega_d, J, J_true, theta_e)
     if isinstance(tel, l1.L1Telemetry):
         Ps_h, Ps_t = tel.Psi_hat, tel.Psi_tilde
         eh, et = np.linalg.norm(tel.e_Omega_hat, axis=-1), np.linalg.norm(tel.e_Omega_tilde, axis=-1)
@@ -230,7 +300,7 @@ def run_attitude(
     batch = R0.shape[:-2]
     Omega = np.zeros(batch + (3,)) if Omega0 is None else np.broadcast_to(Omega0, batch + (3,)).astype(float)
     if s0 is None:
-        s0 = _default_state(law, R0, Omega)
+        s0 = _default_state(law, R0, Omega, g)
     h = (1e-4 if semantics == "continuous" else dt_ctrl) if h is None else h
     n_steps, n_sub, log_every, base = _check_steps(T_end, h, dt_ctrl, log_dt, semantics)
     ref_at = _ref_fn(R_d)
@@ -244,26 +314,29 @@ def run_attitude(
         return _run_l1_fast(R0, Omega, s0, g, p, ref_at, th_at, R_d, theta_t, n_steps, n_sub,
                             log_every, base, h, dt_ctrl, semantics, M_max)
     zeros3 = np.zeros(batch + (3,))
-    f_hover = np.full(batch, p.m_true * p.vehicle.g)
+    _check_plant_batch(p, batch)
+    m_true = p.per_element(p.m_true, len(batch)) if isinstance(p, PlantBatch) else p.m_true
+    f_hover = np.broadcast_to(m_true * p.vehicle.g, batch).copy()
     kw = {"J_inv": J_inv} if law == "l1" else {}
     log = _Logger()
     R, s = R0.copy(), s0
-    so3 = (0,) + tuple(2 + i for i in getattr(mod, "SO3_SLOTS", ()))
+    so3 = (0,) + tuple(2 + i for i in _so3_slots(mod, s0))
 
     def log_now(t, R, Omega, s, M_applied=None):
         ref = ref_at(t)
         _, M, tel = mod.deriv(s, AttitudeMeas(R, Omega), ref, g, J, **kw)
         M = _saturate(M, M_max) if M_applied is None else M_applied
-        th_e = th_at(t) + gravity_moment(R, p)
+        th_e = th_at(t) + gravity_moment_of(R, p)
         _log_attitude(log, t, R, Omega, ref, s, tel, M, th_e, p, J, zeros3, zeros3, f_hover)
 
+    pc = _plant_consts(p)
     if semantics == "continuous":
         def F(t, y):
             R, Omega = y[0], y[1]
             sc = _rebuild(s0, y[2:])
             sd, M, _ = mod.deriv(sc, AttitudeMeas(R, Omega), ref_at(t), g, J, **kw)
             M = _saturate(M, M_max)
-            Rd, Od = attitude_derivative(R, Omega, M, th_at(t), p)
+            Rd, Od = attitude_derivative(R, Omega, M, th_at(t), p, pc)
             return (Rd, Od) + _fields(sd)
 
         y = (R, Omega) + _fields(s)
@@ -283,14 +356,14 @@ def run_attitude(
         s_next, M, tel = mod.step(s, AttitudeMeas(R, Omega), ref, g, J, dt_ctrl, **kw)
         M = _saturate(M, M_max)
         if k % log_every == 0:
-            th_e = th_at(t) + gravity_moment(R, p)
+            th_e = th_at(t) + gravity_moment_of(R, p)
             _log_attitude(log, t, R, Omega, ref, s, tel, M, th_e, p, J, zeros3, zeros3, f_hover)
         if k == n_steps:
             break
         for j in range(n_sub):
             tj = t + j * h
             def Fp(tt, y, M=M):
-                return attitude_derivative(y[0], y[1], M, th_at(tt), p)
+                return attitude_derivative(y[0], y[1], M, th_at(tt), p, pc)
             R, Omega = rk4_step(Fp, tj, (R, Omega), h, (0,))
         s = s_next
     return log.series()
@@ -463,11 +536,16 @@ def _run_l1_fast(R0, Omega0, s0, g, p, ref_at, th_at, R_d, theta_t, n_steps, n_s
     return log.series()
 
 
-def _default_state(law: str, R0, Omega0):
+def _so3_slots(mod, s) -> tuple[int, ...]:
+    """Indices of the SO(3) fields of a law's state (the state type's, else the module's)."""
+    return tuple(getattr(s, "SO3_SLOTS", getattr(mod, "SO3_SLOTS", ())))
+
+
+def _default_state(law: str, R0, Omega0, g=None):
     if law == "l1":
         return l1.init(R0, Omega0)
     if law == "euler_l1":
-        return euler_l1.init(R0, Omega0)
+        return euler_l1.init(R0, Omega0, g)
     if law == "pid":
         return pid.init(R0.shape[:-2])
     return pd.init()
@@ -528,7 +606,7 @@ def run_full(
     v = np.array(r0.v_d if v0 is None else v0, dtype=float)
     R = np.eye(3) if R0 is None else np.array(R0, dtype=float)
     Om = np.zeros(3) if Omega0 is None else np.array(Omega0, dtype=float)
-    s = _default_state(law, R, Om) if s0 is None else s0
+    s = _default_state(law, R, Om, g) if s0 is None else s0
     h = (1e-4 if semantics == "continuous" else dt_ctrl) if h is None else h
     n_steps, n_sub, log_every, base = _check_steps(T_end, h, dt_ctrl, log_dt, semantics)
     dt_pos = dt_ctrl if dt_pos is None else dt_pos
@@ -566,7 +644,7 @@ def run_full(
                       trajectory.ref(t).x_d, f)
 
     na = len(_fields(s))
-    so3 = (2, 4) if law == "l1" else (2,)
+    so3 = (2,) + tuple(4 + i for i in _so3_slots(mod, s))
 
     if semantics == "continuous":
         fplant_c = _plant_full_fast(p)

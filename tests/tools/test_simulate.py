@@ -46,6 +46,52 @@ def test_batched_equals_scalar():
             assert np.allclose(b.M[:, i], one.M, atol=1e-9), law
 
 
+@pytest.mark.parametrize("reference", ["so3", "euler"])
+def test_euler_l1_batched_equals_scalar_for_both_reference_models(reference):
+    """Differential: the Euler L1 batched over (2, 2, 3, 3) == one run per element, both options."""
+    from geol1.onboard.attitude import euler_l1
+
+    p = PlantParams(VEH, CASE1_ADDED)
+    g = euler_l1.EulerL1Gains(reference=reference)
+    R0 = exp(RNG.normal(size=(2, 2, 3)))
+    Rh0 = exp(RNG.normal(size=(2, 2, 3)))
+    b = S.run_attitude("euler_l1", R0, np.eye(3), euler_l1.init(Rh0, g=g), gains=g, plant=p,
+                       theta_t=CASE1_THETA_T, T_end=0.2, log_dt=0.05)
+    for i in range(2):
+        for j in range(2):
+            one = S.run_attitude("euler_l1", R0[i, j], np.eye(3), euler_l1.init(Rh0[i, j], g=g), gains=g,
+                                 plant=p, theta_t=CASE1_THETA_T, T_end=0.2, log_dt=0.05)
+            for f in ("R", "R_hat", "M", "Psi", "Psi_tilde", "theta_hat", "theta"):
+                assert np.allclose(getattr(b, f)[:, i, j], getattr(one, f), rtol=1e-9, atol=1e-9), (reference, f)
+
+
+@pytest.mark.parametrize("semantics", ["discrete", "continuous"])
+def test_plant_batch_equals_one_run_per_plant(semantics):
+    """A PlantBatch over the first batch axis (the sweep's m_a values in one state) == one batched
+    run per plant, for both laws of the sweep; its gravity moment == sim_plant's."""
+    from geol1.onboard.attitude import euler_l1
+
+    plants = tuple(PlantParams(VEH, AddedMass(m, np.array([0.2, 0.2, 0.2]))) for m in (0.0, 0.25, 0.5))
+    pb = S.PlantBatch(plants)
+    R0 = np.broadcast_to(exp(RNG.normal(size=(2, 3))), (3, 2, 3, 3)).copy()
+    Rh0 = np.broadcast_to(exp(RNG.normal(size=(2, 3))), (3, 2, 3, 3)).copy()
+    if semantics == "continuous":  # RK4 at 1e-4 s needs the models started together (simulate docstring)
+        Rh0 = R0.copy()
+    gm = S.gravity_moment_of(R0, pb)
+    h = 1e-3 if semantics == "discrete" else 1e-4
+    for law, mod in (("l1", l1), ("euler_l1", euler_l1)):
+        b = S.run_attitude(law, R0, np.eye(3), mod.init(Rh0), plant=pb, T_end=0.03, semantics=semantics,
+                           h=h, log_dt=0.01)
+        for k, pk in enumerate(plants):
+            assert np.allclose(gm[k], dynamics.gravity_moment(R0[k], pk), atol=1e-15)
+            one = S.run_attitude(law, R0[k], np.eye(3), mod.init(Rh0[k]), plant=pk, T_end=0.03,
+                                 semantics=semantics, h=h, log_dt=0.01)
+            for f in ("R", "Omega", "M", "Psi", "theta", "theta_hat", "f"):
+                assert np.allclose(getattr(b, f)[:, k], getattr(one, f), rtol=1e-12, atol=1e-12), (law, f)
+    with pytest.raises(ValueError, match="first axis"):
+        S.run_attitude("l1", R0[:2], np.eye(3), plant=pb, T_end=0.01)
+
+
 def test_no_uncertainty_keeps_theta_hat_near_zero():
     """J_true = J, theta_e = 0, reference model started on the true state: theta_hat ~ 0."""
     p = PlantParams(VEH, AddedMass())

@@ -86,12 +86,17 @@ class SweepSettings:
     workers: int = 2
     psi_fail: float = 0.1
     psi_fail_sensitivity: tuple[float, ...] = (0.01, 0.5)
+    euler_reference: str = "so3"  # EulerL1Gains.reference: where the Euler law's reference model evolves
+    min_runs_per_job: int = 1000  # a controller's grid is split over the workers only into chunks this big
     quick: SweepQuick = field(default_factory=SweepQuick)
 
     def __post_init__(self) -> None:
         _semantics(self.semantics, "semantics")
+        require(self.euler_reference in ("so3", "euler"), "euler_reference",
+                f"must be 'so3' or 'euler', got {self.euler_reference!r}")
         positive(self.dt, "dt")
         require(self.workers >= 1, "workers", f"must be >= 1, got {self.workers}")
+        require(self.min_runs_per_job >= 1, "min_runs_per_job", f"must be >= 1, got {self.min_runs_per_job}")
         for m in self.m_a:
             positive(m, "m_a", allow_zero=True)
         for c in self.controllers:

@@ -232,26 +232,41 @@ def run_circle(case: Case, out_dir: Path, *, quick: bool = False, seed: int = 0,
 # --- sweep -------------------------------------------------------------------------------------------
 
 
-def sweep_job(job: tuple[Case, str, float, np.ndarray, np.ndarray, float]) -> np.ndarray:
-    """Batched runs of one controller and one m_a: Psi(T) over phi(0) (rows) x phi_hat(0) (cols).
+def sweep_job(job: tuple[Case, str, Any, np.ndarray, np.ndarray, float]) -> np.ndarray:
+    """Batched runs of one controller: Psi(T) over m_a x phi(0) (rows) x phi_hat(0) (cols).
 
-    job = (case, controller key, m_a, roll_true_deg (n,), roll_ref_deg (m,), T). Returns (n, m).
+    job = (case, controller key, m_a, roll_true_deg (n,), roll_ref_deg (m,), T). m_a is one value
+    (returns (n, m)) or a sequence of k values run in one batched state of shape (k, n, m) through
+    `simulate.PlantBatch` (returns (k, n, m)).
     """
-    from geol1.onboard.attitude import euler_l1, l1
     from geol1.so3 import euler_zyx_to_R
     from geol1.tools import simulate
 
     case, key, m_a, roll_true, roll_ref, T = job
     s = case.settings
     law = SWEEP_LAWS[key]
-    mod = l1 if law == "l1" else euler_l1
+    many = np.ndim(m_a) > 0
+    m_as = [float(v) for v in np.atleast_1d(m_a)]
     PH, PHH = np.meshgrid(np.deg2rad(roll_true), np.deg2rad(roll_ref), indexing="ij")
     z = np.zeros_like(PH)
-    R0 = euler_zyx_to_R(PH, z, z)  # true model: roll phi(0), desired roll = pitch = yaw = 0
-    s0 = mod.init(euler_zyx_to_R(PHH, z, z))  # reference model: roll phi_hat(0), at rest
+    shape = (len(m_as),) + PH.shape
+    R0 = np.broadcast_to(euler_zyx_to_R(PH, z, z), shape + (3, 3)).copy()  # true model: roll phi(0)
+    R_hat0 = np.broadcast_to(euler_zyx_to_R(PHH, z, z), shape + (3, 3))  # reference: phi_hat(0), at rest
+    plant = simulate.PlantBatch(tuple(case.plant_params(v) for v in m_as))
+    P = _sweep_run(case, law, R0, R_hat0, plant, T)
+    return P if many else P[0]
+
+
+def _sweep_run(case: Case, law: str, R0: np.ndarray, R_hat0: np.ndarray, plant: Any, T: float) -> np.ndarray:
+    """Psi(T) of the sweep's attitude runs (desired roll = pitch = yaw = 0), NaN where non-finite."""
+    from geol1.onboard.attitude import euler_l1, l1
+    from geol1.tools import simulate
+
+    s = case.settings
+    gains = sweep_gains(case, law)
+    s0 = l1.init(R_hat0) if law == "l1" else euler_l1.init(R_hat0, g=gains)
     ser = simulate.run_attitude(
-        law, R0, np.eye(3), s0,
-        plant=case.plant_params(m_a),
+        law, R0, np.eye(3), s0, gains=gains, plant=plant,
         theta_t=case.plant_config().disturbance,
         T_end=T, semantics=s.semantics, h=s.dt, dt_ctrl=s.dt, log_dt=T,
     )
@@ -260,38 +275,50 @@ def sweep_job(job: tuple[Case, str, float, np.ndarray, np.ndarray, float]) -> np
     return np.where(finite, P, np.nan)
 
 
+def sweep_gains(case: Case, law: str) -> Any:
+    """The sweep's gains: the paper's (L1Gains defaults) for both laws; the Euler law's reference
+    model where the case file says (`[reproduce] euler_reference`)."""
+    from geol1.onboard.attitude import euler_l1, l1
+
+    if law == "l1":
+        return l1.L1Gains()
+    return euler_l1.EulerL1Gains(reference=case.settings.euler_reference)
+
+
 def sweep_point(case: Case, key: str, m_a: float, roll_true: float, roll_ref: float, T: float) -> float:
     """The same run for a single grid point, through the scalar (unbatched) path: Psi(T)."""
-    from geol1.onboard.attitude import euler_l1, l1
     from geol1.so3 import euler_zyx_to_R
-    from geol1.tools import simulate
 
-    s = case.settings
-    law = SWEEP_LAWS[key]
-    mod = l1 if law == "l1" else euler_l1
     R0 = euler_zyx_to_R(math.radians(roll_true), 0.0, 0.0)
-    s0 = mod.init(euler_zyx_to_R(math.radians(roll_ref), 0.0, 0.0))
-    ser = simulate.run_attitude(
-        law, R0, np.eye(3), s0, plant=case.plant_params(m_a),
-        theta_t=case.plant_config().disturbance,
-        T_end=T, semantics=s.semantics, h=s.dt, dt_ctrl=s.dt, log_dt=T,
-    )
-    P = float(np.asarray(ser.Psi[-1]))
-    return P if np.all(np.isfinite(ser.R[-1])) else float("nan")
+    R_hat0 = euler_zyx_to_R(math.radians(roll_ref), 0.0, 0.0)
+    return float(_sweep_run(case, SWEEP_LAWS[key], R0, R_hat0, case.plant_params(m_a), T))
+
+
+def sweep_jobs(case: Case, grid: np.ndarray, T: float, workers: int) -> list[tuple]:
+    """The sweep's batched jobs: per controller, every m_a in one state (`simulate.PlantBatch`),
+    the phi(0) rows split into up to `workers` near-equal chunks of at least `min_runs_per_job`
+    runs (below that a job's cost is numpy's per-call overhead, not its size), so each worker gets
+    one chunk of each controller; the geometric law's chunks are handed out first."""
+    s = case.settings
+    order = sorted(s.controllers, key=lambda k: k != "geometric_l1")
+    runs = len(s.m_a) * len(grid) ** 2
+    n = max(1, min(int(workers), len(grid), runs // s.min_runs_per_job))
+    chunks = [c for c in np.array_split(grid, n) if c.size]
+    return [(case, k, tuple(float(v) for v in s.m_a), rows, grid, T) for k in order for rows in chunks]
 
 
 def sweep_grid_runs(case: Case, grid: np.ndarray, T: float, workers: int,
                     progress: Progress | None = None) -> dict[str, np.ndarray]:
-    """Psi(T) for every controller: key -> (n_m_a, n, n); one batched job per (controller, m_a)."""
+    """Psi(T) for every controller: key -> (n_m_a, n, n), from `sweep_jobs`."""
     s = case.settings
-    # the geometric law's jobs cost ~2x the Euler law's: hand them out first so the two workers
-    # finish together (longest-processing-time-first)
-    order = sorted(s.controllers, key=lambda k: k != "geometric_l1")
-    jobs = [(case, k, float(ma), grid, grid, T) for k in order for ma in s.m_a]
-    res = parallel(sweep_job, jobs, workers, progress, label=lambda j: f"{j[1]} m_a={j[2]:g} ({len(j[3]) * len(j[4])} runs)")
+    jobs = sweep_jobs(case, grid, T, workers)
+    res = parallel(sweep_job, jobs, workers, progress,
+                   label=lambda j: f"{j[1]} phi(0) {j[3][0]:g}..{j[3][-1]:g} deg, all m_a "
+                                   f"({len(j[2]) * len(j[3]) * len(j[4])} runs)")
     out = {k: np.zeros((len(s.m_a), len(grid), len(grid))) for k in s.controllers}
     for j, r in zip(jobs, res):
-        out[j[1]][s.m_a.index(j[2])] = r
+        i0 = int(np.searchsorted(grid, j[3][0]))
+        out[j[1]][:, i0:i0 + len(j[3])] = r
     return out
 
 
@@ -335,7 +362,7 @@ def run_sweep(case: Case, out_dir: Path, *, quick: bool = False, seed: int = 0,
     grid = s.grid(quick)
     T = case.scenario.duration
     workers = s.workers if workers is None else workers
-    n_jobs = len(s.m_a) * len(s.controllers)
+    n_jobs = len(sweep_jobs(case, grid, T, workers))
     if not quiet:
         print(f"[sweep] {len(s.controllers)} controllers x {len(s.m_a) * len(grid) ** 2} runs of {T:g} s, "
               f"{s.semantics} semantics, {n_jobs} batched jobs on {workers} processes", file=sys.stderr, flush=True)
@@ -344,6 +371,7 @@ def run_sweep(case: Case, out_dir: Path, *, quick: bool = False, seed: int = 0,
     rule = mt.FailureRule(s.psi_fail)
     m = {"description": case.scenario.description, "quick": quick, "seed": seed,
          "semantics": f"{s.semantics}, step {s.dt:g} s", "workers": workers,
+         "euler_l1_reference": s.euler_reference,
          **sweep_metrics(psi, grid, s.m_a, rule, s.psi_fail_sensitivity, T),
          "simulation_wall_s": round(sim_s, 2)}
     fig = sweep_figure(psi, {k: rule.failed(v) for k, v in psi.items()}, grid, list(s.m_a),
