@@ -284,9 +284,22 @@ def decode(buf, n, mlen, seq, sysid, compid):
     m._header = H({cls.id}, 0, 0, mlen, seq, sysid, compid)
     return m
 """
+    if "char" not in cls.fieldtypes:  # to_fields(decode(frame)) without the object (the logger's)
+        items = ", ".join(f"{f!r}: {e}" for f, e in zip(cls.fieldnames, exprs))
+        src += f"""
+def fields(buf, n, mlen):
+    if crc16(extra, crc16(buf[1:n - 2])) != buf[n - 2] | (buf[n - 1] << 8):
+        return None
+    if mlen >= {csize}:
+        t = unpack_from(buf, 10)
+    else:
+        t = unpack(bytes(buf[10:10 + mlen]) + ZPAD[:{csize} - mlen])
+    return {{{items}}}
+"""
     ns = {"crc16": _crc16, "extra": extra, "unpack_from": unpacker.unpack_from, "unpack": unpacker.unpack,
           "ZPAD": bytes(csize), "H": _H, "cls": cls}
     exec(compile(src, f"<geol1 fast decode {cls.msgname}>", "exec"), ns)
+    _FIELDS[cls.id] = ns.get("fields")
     # pymavlink's generated pack(): wire order, arrays element by element, char arrays whole
     # from the raw bytes the constructor keeps (`_<name>_raw`; the attribute is the decoded str)
     proto = cls(*_zero_args(cls, zero))
@@ -326,6 +339,33 @@ def _fast(msg_id: int) -> tuple[Any, Any]:
     if f is None:
         f = _FAST[msg_id] = _compile_msg(MSG_IDS[msg_id])
     return f
+
+
+_FIELDS: dict[int, Any] = {}
+
+
+def frame_fields(frame: Any) -> tuple[str, dict[str, Any], int, int] | None:
+    """(message name, `to_fields` dict, sysid, compid) of a good unsigned frame, straight from
+    the bytes (no message object); None for anything else (bad, signed, with char fields), for
+    which `Codec.classify` + `to_fields` give the answer. Equal to that path's (tested)."""
+    if type(frame) is not bytes and type(frame) is not bytearray:
+        return None
+    n = len(frame)
+    if n < 12 or frame[0] != 0xFD or frame[2] or n != 12 + frame[1] or _IGNORE_CRC:
+        return None
+    msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    f = _FIELDS.get(msg_id)
+    if f is None:
+        if msg_id not in MSG_IDS or msg_id in _FAST:
+            return None
+        _fast(msg_id)
+        f = _FIELDS.get(msg_id)
+        if f is None:
+            return None
+    d = f(frame, n, frame[1])
+    if d is None:
+        return None
+    return MSG_IDS[msg_id].msgname, d, frame[5], frame[6]
 
 
 def _encode_fast(msg: Any, seq: int, sysid: int, compid: int) -> bytes:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import threading
 import time
 from collections import defaultdict
@@ -36,7 +37,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from geol1.protocols import keys
-from geol1.protocols.codec import Codec, json_schema, to_fields
+from geol1.protocols.codec import Codec, frame_fields, json_schema, to_fields
 
 _BAD_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -79,6 +80,73 @@ def foxglove_schema(name: str) -> tuple[str, str, bytes]:
     return s.name, s.encoding, bytes(s.data)
 
 
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, seq, log, pub
+_INDEX_HEAD = struct.Struct("<BQHI")  # MCAP MessageIndex record: opcode, length, channel, bytes
+
+
+class _MessageAdder:
+    """`Writer.add_message` of mcap 1.x in one write: the same record bytes, statistics, chunk
+    message index and chunk roll-over, without its per-field writes and seeks (not in mcap: its
+    private state is reached by name; any other mcap layout falls back to `add_message`, and
+    tests/protocols compare the files byte for byte)."""
+
+    def __init__(self, w: Writer) -> None:
+        self.w = w
+        try:
+            from mcap.opcode import Opcode
+            from mcap.records import MessageIndex
+
+            self.stats = w._Writer__statistics  # type: ignore[attr-defined]
+            self.chunk = w._Writer__chunk_builder  # type: ignore[attr-defined]
+            self.finalize = w._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+            self.opcode = int(Opcode.MESSAGE)
+            self.chunk_size = w._Writer__chunk_size  # type: ignore[attr-defined]
+
+            class _Index(MessageIndex):
+                """MessageIndex that writes its (log time, offset) pairs in one pack."""
+
+                def write(self, stream: Any) -> None:
+                    n = len(self.records)
+                    stream.write(_INDEX_HEAD.pack(int(Opcode.MESSAGE_INDEX), 6 + 16 * n, self.channel_id, 16 * n))
+                    stream.write(struct.pack(f"<{2 * n}Q", *(v for r in self.records for v in r)))
+
+            self.MessageIndex = _Index
+            ok = (self.chunk is not None and hasattr(self.chunk.record_writer, "_buffer")
+                  and all(hasattr(self.stats, a) for a in ("message_count", "message_start_time",
+                                                           "message_end_time", "channel_message_counts"))
+                  and all(hasattr(self.chunk, a) for a in ("num_messages", "message_start_time",
+                                                           "message_end_time", "message_indices")))
+        except (AttributeError, ImportError):
+            ok = False
+        self.ok = ok
+
+    def add(self, cid: int, log_ns: int, pub_ns: int, data: bytes, seq: int) -> None:
+        if not self.ok:
+            self.w.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns, data=data, sequence=seq)
+            return
+        st = self.stats
+        st.message_start_time = log_ns if st.message_count == 0 else min(log_ns, st.message_start_time)
+        st.message_end_time = max(log_ns, st.message_end_time)
+        st.channel_message_counts[cid] += 1
+        st.message_count += 1
+        cb = self.chunk
+        cb.message_start_time = log_ns if cb.num_messages == 0 else min(cb.message_start_time, log_ns)
+        cb.message_end_time = max(cb.message_end_time, log_ns)
+        mi = cb.message_indices.get(cid)
+        if not mi:
+            mi = cb.message_indices[cid] = self.MessageIndex(channel_id=cid, records=[])
+        out = cb.record_writer._buffer
+        mi.records.append((log_ns, out.tell()))
+        cb.num_messages += 1
+        out.write(_MSG_HEAD.pack(self.opcode, 22 + len(data), cid, seq, log_ns, pub_ns))
+        out.write(data)
+        if out.tell() > self.chunk_size:  # Writer.__maybe_finalize_chunk's test
+            self.finalize()
+
+
+_POSE_MSGS = frozenset({"LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETRY"})
+
+
 class McapLogger:
     """Record bus frames into an MCAP file. Thread-safe (zenoh callbacks may call `record`)."""
 
@@ -93,6 +161,10 @@ class McapLogger:
         if metadata:
             self._w.add_metadata("geol1", {str(k): str(v) for k, v in metadata.items()})
         self._codec = Codec(validate=False)
+        self._add = _MessageAdder(self._w)
+        self._fast = True  # False: the object path only (the reference the tests compare with)
+        self._parsed: dict[str, tuple[str, str, str] | None] = {}  # key -> keys.parse(key)
+        self._fox: dict[str, tuple[str, str, bytes]] = {}  # foxglove schemas by type name
         self._lock = threading.RLock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -138,7 +210,10 @@ class McapLogger:
     def _write(self, cid: int, data: bytes, log_ns: int, pub_ns: int) -> None:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns, data=data, sequence=seq)
+        if self._fast:
+            self._add.add(cid, log_ns, pub_ns, data, seq)
+        else:
+            self._w.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns, data=data, sequence=seq)
         self.count += 1
         self._dirty = True
 
@@ -148,21 +223,30 @@ class McapLogger:
         """Record one bus frame on channel `key` (decoded to JSON)."""
         log_ns = time.time_ns() if log_time_ns is None else int(log_time_ns)
         pub_ns = log_ns if publish_time_ns is None else int(publish_time_ns)
-        msg, reason, detail = self._codec.classify(frame)
+        ff = frame_fields(frame) if self._fast else None
+        if ff is not None:  # a good frame: its fields straight from the bytes
+            name, d, sysid, compid = ff
+            reason = detail = ""
+        else:
+            msg, reason, detail = self._codec.classify(frame)
+            if msg is not None:
+                name, d = msg.msgname, to_fields(msg)
+                sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         with self._lock:
             if self._closed:
                 return
-            if msg is None:
+            if reason:
                 cid = self._json_channel(key, "geol1.bad_frame")
                 self._write(cid, _dumps({"hex": bytes(frame).hex(), "reason": f"{reason}: {detail}"}),
                             log_ns, pub_ns)
             else:
-                d = to_fields(msg)
-                d["_sysid"], d["_compid"] = msg.get_srcSystem(), msg.get_srcComponent()
-                cid = self._json_channel(key, msg.msgname)
+                d["_sysid"], d["_compid"] = sysid, compid
+                cid = self._channels.get(key)
+                if cid is None:
+                    cid = self._json_channel(key, name)
                 self._write(cid, _dumps(d), log_ns, pub_ns)
-                if self.poses:
-                    self._derive_poses(key, msg, log_ns, pub_ns)
+                if self.poses and name in _POSE_MSGS:
+                    self._derive_poses(key, name, d, log_ns, pub_ns)
             self._maybe_flush()
 
     def record_sample(self, sample: Any) -> None:
@@ -199,7 +283,9 @@ class McapLogger:
             pos = fm.Vector3(x=px, y=py, z=pz)
             prefix = f"{vehicle}/" if vehicle else ""
             child = child_frame or f"{prefix}base_link{'' if name == 'true' else '_' + name}"
-            tf_id = self._channel("/tf", *foxglove_schema("FrameTransform"), "protobuf")
+            tf_id = self._channels.get("/tf")
+            if tf_id is None:
+                tf_id = self._channel("/tf", *self._fox_schema("FrameTransform"), "protobuf")
             if prefix not in self._world_sent:
                 # world (z-up, x north, y west) -> ned: 180 deg about x (geol1.frames)
                 self._world_sent.add(prefix)
@@ -210,26 +296,43 @@ class McapLogger:
             tf = fm.FrameTransform(timestamp=ts, parent_frame_id="ned", child_frame_id=child,
                                    translation=pos, rotation=rot)
             self._write(tf_id, tf.encode(), t_ns, t_ns)
-            pid = self._channel(f"/pose/{prefix}{name}", *foxglove_schema("PoseInFrame"), "protobuf")
+            topic = f"/pose/{prefix}{name}"
+            pid = self._channels.get(topic)
+            if pid is None:
+                pid = self._channel(topic, *self._fox_schema("PoseInFrame"), "protobuf")
             pif = fm.PoseInFrame(timestamp=ts, frame_id="ned",
                                  pose=fm.Pose(position=fm.Vector3(x=px, y=py, z=pz), orientation=rot))
             self._write(pid, pif.encode(), t_ns, t_ns)
 
-    def _derive_poses(self, key: str, msg: Any, log_ns: int, pub_ns: int) -> None:
-        try:
-            vehicle, process, _ = keys.parse(key)
-        except ValueError:
+    def _fox_schema(self, name: str) -> tuple[str, str, bytes]:
+        s = self._fox.get(name)
+        if s is None:
+            s = self._fox[name] = foxglove_schema(name)
+        return s
+
+    def _derive_poses(self, key: str, name: str, d: dict[str, Any], log_ns: int, pub_ns: int) -> None:
+        """Poses from a decoded message's fields `d` (`to_fields`) on bus key `key`."""
+        if key in self._parsed:
+            parsed = self._parsed[key]
+        else:
+            try:
+                parsed = keys.parse(key)
+            except ValueError:
+                parsed = None
+            if len(self._parsed) < 4096:
+                self._parsed[key] = parsed
+        if parsed is None:
             return
-        name = msg.msgname
+        vehicle, process, _ = parsed
         if name == "LOCAL_POSITION_NED" and (process == keys.PLANT or vehicle not in self._x):
-            self._x[vehicle] = [msg.x, msg.y, msg.z]
+            self._x[vehicle] = [d["x"], d["y"], d["z"]]
         elif name == "HIL_STATE_QUATERNION":
             x = self._x.get(vehicle, [0.0, 0.0, 0.0])
-            self._pose_if_unit("true", pub_ns, x, msg.attitude_quaternion, vehicle)
+            self._pose_if_unit("true", pub_ns, x, d["attitude_quaternion"], vehicle)
         elif name == "GEOL1_L1_TELEMETRY":
             x = self._x.get(vehicle, [0.0, 0.0, 0.0])
-            self._pose_if_unit("reference", pub_ns, x, msg.q_hat, vehicle)
-            self._pose_if_unit("desired", pub_ns, x, msg.q_d, vehicle)
+            self._pose_if_unit("reference", pub_ns, x, d["q_hat"], vehicle)
+            self._pose_if_unit("desired", pub_ns, x, d["q_d"], vehicle)
 
     def _pose_if_unit(self, name: str, t_ns: int, x: Any, q: Any, vehicle: str) -> None:
         n = math.sqrt(sum(v * v for v in q))

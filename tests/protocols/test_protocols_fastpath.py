@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from geol1.protocols import mavlink_geol1 as dialect
-from geol1.protocols.codec import MSG_CLASSES, Codec, SigningKey, _check_values, check_values, field_specs
+from geol1.protocols.codec import (MSG_CLASSES, Codec, SigningKey, _check_values, check_values, field_specs,
+                                   frame_fields, to_fields)
 
 CLASSES = sorted(MSG_CLASSES.values(), key=lambda c: c.id)
 HYP = settings(deadline=None, derandomize=True, database=None, max_examples=400,
@@ -98,6 +99,13 @@ def test_encode_and_decode_match_pymavlink_for_every_message(cls):
         a, b = dec_f.classify(ff), dec_r.classify(fr)
         assert a[1:] == b[1:] and a[0] is not None
         assert state(a[0]) == state(b[0])
+        ref_fields = to_fields(b[0])
+        got = frame_fields(ff)
+        if "char" in cls.fieldtypes:
+            assert got is None  # the logger takes the object path for these
+        else:
+            assert got[0] == cls.msgname and got[2:] == (7, 3)
+            assert [(k, _norm(v)) for k, v in got[1].items()] == [(k, _norm(v)) for k, v in ref_fields.items()]
         assert val_f.classify(ff)[1:] == val_r.classify(fr)[1:]
         pf, pr = val_f.decode(ff), val_r.decode(fr)
         assert (pf is None) == (pr is None) and (pf is None or state(pf) == state(pr))
@@ -171,3 +179,62 @@ def test_check_values_screen_agrees_with_the_element_by_element_check(data):
             s = math.sqrt(sum(x * x for x in q)) or 1.0
             setattr(m, f, [x / s * scale for x in q])
     assert check_values(m) == _check_values(m)
+
+
+# ---- the logger's fast path (fields from the bytes, one-write MCAP records) ----------------
+def _log_frames(rng: random.Random) -> list[tuple[str, object]]:
+    """Bus traffic for the logger: every used message (random values incl. NaN/Inf, unit and
+    non-unit quaternions), two vehicles, bad frames of every kind, odd keys and buffer types."""
+    from geol1.protocols import keys
+
+    names = sorted(set(keys.LINK_CLASS) | {n for n in MSG_CLASSES if n.startswith("GEOL1_")})
+    plant, onboard, ground = Codec(1, 25, validate=False), Codec(1, 1, validate=False), Codec(1, 190, validate=False)
+    signer = Codec(255, 190, key=SigningKey(bytes(range(32))))
+    out: list[tuple[str, object]] = []
+    for i in range(600):
+        veh = rng.choice(["quad0", "quad1"])
+        proc, c = rng.choice([("plant", plant), ("onboard", onboard), ("ground", ground)])
+        name = rng.choice(names + ["HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETRY", "LOCAL_POSITION_NED"] * 3)
+        m = random_msg(MSG_CLASSES[name], rng, zeros=0.2, special=rng.random() < 0.2)
+        for f in ("attitude_quaternion", "q_hat", "q_d"):
+            if hasattr(m, f) and rng.random() < 0.8:
+                setattr(m, f, [_f32(x) for x in (0.5, -0.5, 0.5, 0.5)])
+        frame = c.encode(m)
+        kind = rng.random()
+        if kind < 0.03:
+            frame = frame[:-1] + bytes([frame[-1] ^ 1])  # bad CRC
+        elif kind < 0.05:
+            frame = frame[: rng.randint(0, len(frame) - 1)]  # truncated
+        elif kind < 0.06:
+            frame = bytearray(frame)
+        elif kind < 0.07:
+            frame = memoryview(frame)
+        elif kind < 0.08:
+            frame = signer.pack("COMMAND_LONG", command=400)
+        elif kind < 0.09:
+            frame = bytes([0xFE]) + frame[1:]  # not MAVLink 2
+        elif kind < 0.10:
+            frame = frame[:7] + b"\xff\xff\x00" + frame[10:]  # unknown id
+        key = f"geol1/{veh}/{proc}/{name}" if rng.random() > 0.02 else f"odd/{name}"
+        out.append((key, frame))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_logger_fast_path_writes_the_same_file_as_the_object_path(tmp_path, seed):
+    from geol1.protocols.mcap_log import McapLogger
+
+    frames = _log_frames(random.Random(seed))
+    paths = []
+    for fast in (True, False):
+        p = tmp_path / f"log-{fast}.mcap"
+        log = McapLogger(p, timer=False, chunk_size=4096)  # many chunks, incl. roll-over mid-run
+        log._fast = fast
+        for i, (key, frame) in enumerate(frames):
+            log.record(key, frame, 1000 * i + (7 if i % 5 == 0 else 0), 999 * i)
+            if i == 300:
+                log.flush()
+        log.close()
+        paths.append(p)
+    a, b = (p.read_bytes() for p in paths)
+    assert len(a) > 20_000 and a == b
