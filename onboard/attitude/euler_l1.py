@@ -24,12 +24,39 @@ with e_eta_hat = eta_hat - eta_d, e_w_hat = eta_hat_dot - eta_d_dot, e_eta_tilde
 e_w_tilde = eta_hat_dot - eta_dot, eta = R_to_euler_zyx(R) (roll, yaw in (-pi, pi], pitch in
 [-pi/2, pi/2]), eta_dot = W(eta)^-1 Omega; eta_d, eta_d_dot, eta_d_ddot from (R_d, Omega_d, dOmega_d).
 
-Where it fails, and why (nothing is planted): the measured angles wrap at +-180 deg, so a roll that
-swings past 180 deg jumps by 360 deg in e_eta_tilde and the plain-difference feedback then pushes
-the long way round; the reference model's angles (integrated, never wrapped) and the true model's
-(wrapped) disagree by 2 pi for the same attitude; W is singular at pitch +-90 deg (tan, 1/cos blow
-up); and k |delta eta| is not a metric on SO(3), so large errors get gains unlike the geometric
-law's. Same gains and discrete schemes as `l1` (`L1Gains`; "pwc" is not offered here). Batchable.
+Where the reference model evolves (`EulerL1Gains.reference`):
+  * "so3" (default): on SO(3), eq:R_ref, eq:Om_ref, R_hat_dot = R_hat Omega_hat^,
+    J Omega_hat_dot = M_hat - Omega_hat x J Omega_hat, with the Euler-angle moment
+    M_hat = Omega_hat x J Omega_hat + J (W(eta_hat) J^-1 mu_hat + W_dot eta_hat_dot); the law reads
+    the reference model's angles from R_hat exactly as it reads the true model's from R (wrapped),
+    eta_hat = R_to_euler_zyx(R_hat), eta_hat_dot = W(eta_hat)^-1 Omega_hat. State `EulerL1SO3State`.
+  * "euler": integrated in Euler coordinates, J eta_hat_ddot = mu_hat, its angles never wrapped
+    (roll-only runs stay 1-D and linear). State `EulerL1State`.
+  Why "so3" is the default: Sec. V-B says "in order to keep the comparison fair and avoid
+  singularities, both controllers are simulated with the geometric rotational dynamics in
+  eq:R-eq:Omega" and that the Euler L1, like the geometric one, "consists of a reference model and a
+  true model, with the control moment computed using Euler angles and body-rates". Read literally,
+  both models are rotational dynamics on SO(3) and only the *law* works in Euler angles; an
+  Euler-coordinate reference model would itself carry the W(eta) singularity the sentence avoids.
+  Away from the wrap both options are the same law (tested: equal derivatives, ticks equal to
+  O(dt^2)). The discrete ticks advance the stiff (eta_hat_dot, sigma_hat) pair as the "euler"
+  option does (implicit: one 3x3 solve with the angles frozen), then map the new Euler rate w+ to
+  Omega_hat+ = Omega_hat + W (w+ - eta_hat_dot) + dt W_dot eta_hat_dot and R_hat+ = R_hat exp(dt Omega_hat+).
+
+Where it could fail, and why (nothing is planted): the measured angles wrap at +-180 deg, so when a
+model crosses roll = 180 deg the plain difference e_eta_tilde jumps by 2 pi and the feedback pushes
+the long way round (with "euler" the unwrapped reference model and the wrapped true model also
+disagree by 2 pi for the same attitude); W is singular at pitch +-90 deg (tan, 1/cos blow up); and
+k |delta eta| is not a metric on SO(3), so large errors get gains unlike the geometric law's.
+What the paper's sweep (fig:evsg1, roll-only starts in [0, 179] deg) shows with either option,
+measured (tools/reproduce, tests/tools/test_reproduce_runs.py): no failure. Neither model crosses
+roll = 180 deg: with the paper's gains the roll loop is overdamped (zeta = k_Omega / (2 sqrt(k_R J_xx))
+= 1.06), and the fast adaptation (Gamma = 1e6 drives y -> 0, i.e. e_w_tilde ~ -c J^-1 e_eta_tilde)
+pulls the reference model towards the true model at first order (~c / J_xx = 5.7 1/s), so both slide
+towards roll 0 from the same side (on the 10 x 10 x 3 grid logged every 2 ms: 0 crossings in 300
+runs, |roll_hat| at most 21 deg beyond max(phi(0), phi_hat(0)), pitch at most 48 deg at m_a = 0.5,
+sigma_hat reaching the 20 N m bound). Same gains, projection and discrete schemes as `l1`
+(`L1Gains`; "pwc" is not offered here). Batchable.
 
 Bad input (or a non-finite moment from the singular kinematics): M = 0, previous state kept,
 `tel.valid = False`.

@@ -164,6 +164,22 @@ def circle_claims(m: dict[str, Any], case: str) -> list[Claim]:
 # --- sweep -----------------------------------------------------------------------------------------
 
 
+def _euler_no_failure_cause(m: dict[str, Any], e: dict[str, Any]) -> str:
+    """Why geol1's Euler L1 does not fail on the paper's grid (measured; onboard/attitude/euler_l1.py)."""
+    ref = m.get("euler_l1_reference", "so3")
+    where = ("on SO(3) (eq:R_ref, eq:Om_ref; its angles measured from R_hat, wrapped like the true "
+             "model's)" if ref == "so3" else "in Euler coordinates (unwrapped)")
+    return (
+        f"no Euler L1 run failed under the stated rule (largest Psi(3 s) = {_f(e.get('psi_3s_max_all'))}), "
+        f"with the paper's gains and the reference model {where}. The paper gives no equations for its "
+        "Euler L1. The wrap failure (a plain angle difference jumping by 2 pi) needs a model to cross "
+        "roll = 180 deg, and from roll-only starts in [0, 179] deg neither does: the roll loop is "
+        "overdamped (zeta = 1.06) and the fast adaptation pulls the reference model towards the true "
+        "model at first order (~c/J_xx = 5.7 1/s), so both slide to roll 0 from the same side "
+        "(tests/tools/test_reproduce_runs.py; 0 crossings in the 300 runs of the --quick grid logged "
+        "every 2 ms, pitch <= 48 deg, far from the +-90 deg singularity)")
+
+
 def sweep_claims(m: dict[str, Any]) -> list[Claim]:
     """Claims (i)-(iv) of the Euler vs geometric comparison (fig:evsg1)."""
     g, e = m.get("geometric_l1", {}), m.get("euler_l1", {})
@@ -183,12 +199,8 @@ def sweep_claims(m: dict[str, Any]) -> list[Claim]:
         "Euler L1 failures > 0, none with both initial roll errors < 45 deg",
         f"{ef} of {n} fail; {small} with both < 45 deg; smallest failing max(phi, phi_hat) = "
         f"{_f(e.get('failure_min_max_roll_deg'))} deg", ok,
-        "" if ok else (
-            f"no Euler L1 run failed under the stated rule (largest Psi(3 s) = {_f(e.get('psi_3s_max_all'))}). "
-            "The paper gives no equations for its Euler L1; geol1's (onboard/attitude/euler_l1.py) "
-            "feedback-linearises through the full Euler kinematics W(eta), and roll-only initial errors "
-            "keep pitch near 0, far from the ZYX singularity at +-90 deg" if ef == 0 else
-            "Euler L1 also fails at small initial errors")))
+        "" if ok else (_euler_no_failure_cause(m, e) if ef == 0 else
+                       "Euler L1 also fails at small initial errors")))
     med = g.get("psi_3s_median_by_m_a")
     inc = med is not None and all(np.isfinite(med)) and all(b > a for a, b in zip(med, med[1:]))
     out.append(Claim(
