@@ -20,9 +20,10 @@ import numpy as np
 
 from geol1.so3 import quat_from_entries
 
+from . import kernel as _kernel
 from .disturbances import PAPER_TERMS, Constant, Disturbance, Sinusoids, TimeVarying, Zero
 from .rotor import lag_alpha
-from .sensors import AxisModel, ImuSample, MocapSample
+from .sensors import AxisModel, ImuSample, MocapSample, NoiseStream
 
 Vec3 = tuple[float, float, float]
 F3 = Callable[[float], Vec3]
@@ -147,12 +148,14 @@ class FastParams:
     m_pdrop: float
     m_leave: float
     extra: dict = field(default_factory=dict)
+    theta_const: Any = None  # theta(t) when the disturbance moment is constant (3 floats)
+    kp: Any = None  # kernel.params (a float64 array when the kernel is compiled)
 
     @staticmethod
     def of(model: Any) -> "FastParams":
         cfg, veh, p = model.cfg, model.vehicle, model.params
         dist: Disturbance = cfg.disturbance
-        th, _ = fast_time_function(dist.moment)
+        th, th_const = fast_time_function(dist.moment)
         fo, _ = fast_time_function(dist.force)
         dt_imu = 1.0 / cfg.imu_rate
         mo = cfg.mocap
@@ -187,7 +190,19 @@ class FastParams:
             m_lat=mo.latency,
             m_pdrop=mo.dropout_prob,
             m_leave=1.0 / mo.dropout_mean_frames,
+            theta_const=th(0.0) if th_const else None,
+            kp=_kernel_params(cfg, veh, p, model.tau),
         )
+
+
+def _kernel_params(cfg: Any, veh: Any, p: Any, tau: float) -> Any:
+    kp = _kernel.params(
+        cfg.dt, p.m_true, veh.g, tuple(np.asarray(p.J_true, dtype=float).reshape(9)),
+        tuple(np.asarray(p.J_true_inv, dtype=float).reshape(9)),
+        tuple(float(p.added.m_a * veh.g * r) for r in p.added.r_a), tuple(np.asarray(veh.A, dtype=float).reshape(16)),
+        lag_alpha(tau, 0.0), lag_alpha(tau, 0.5 * cfg.dt), lag_alpha(tau, cfg.dt),
+    )
+    return np.array(kp) if _kernel.HAVE_NUMBA else kp
 
 
 def _wrench4(P: FastParams, T: tuple) -> tuple[float, float, float, float]:
@@ -199,57 +214,6 @@ def _wrench4(P: FastParams, T: tuple) -> tuple[float, float, float, float]:
         A[8] * T0 + A[9] * T1 + A[10] * T2 + A[11] * T3,
         A[12] * T0 + A[13] * T1 + A[14] * T2 + A[15] * T3,
     )
-
-
-def _deriv(P: FastParams, y: Any, w: tuple, th: Vec3, F: Vec3) -> list[float]:
-    """dynamics.derivative in floats (eq:x, eq:dx, eq:R, eq:Omega_real with eq:theta_e_sim)."""
-    (_, _, _, v0, v1, v2, r00, r01, r02, r10, r11, r12, r20, r21, r22, w0, w1, w2) = y
-    f, M0, M1, M2 = w
-    m, g = P.m, P.g
-    k = f / m
-    a0 = -k * r02 + F[0] / m
-    a1 = -k * r12 + F[1] / m
-    a2 = g - k * r22 + F[2] / m
-    J = P.J
-    j0 = J[0] * w0 + J[1] * w1 + J[2] * w2
-    j1 = J[3] * w0 + J[4] * w1 + J[5] * w2
-    j2 = J[6] * w0 + J[7] * w1 + J[8] * w2
-    c0, c1, c2 = P.mgr  # m_a g (r x R^T e3), R^T e3 = (r20, r21, r22)
-    t0 = M0 - (w1 * j2 - w2 * j1) + th[0] + (c1 * r22 - c2 * r21)
-    t1 = M1 - (w2 * j0 - w0 * j2) + th[1] + (c2 * r20 - c0 * r22)
-    t2 = M2 - (w0 * j1 - w1 * j0) + th[2] + (c0 * r21 - c1 * r20)
-    Ji = P.Ji
-    return [
-        v0, v1, v2, a0, a1, a2,
-        r01 * w2 - r02 * w1, r02 * w0 - r00 * w2, r00 * w1 - r01 * w0,
-        r11 * w2 - r12 * w1, r12 * w0 - r10 * w2, r10 * w1 - r11 * w0,
-        r21 * w2 - r22 * w1, r22 * w0 - r20 * w2, r20 * w1 - r21 * w0,
-        Ji[0] * t0 + Ji[1] * t1 + Ji[2] * t2,
-        Ji[3] * t0 + Ji[4] * t1 + Ji[5] * t2,
-        Ji[6] * t0 + Ji[7] * t1 + Ji[8] * t2,
-    ]  # fmt: skip
-
-
-def _reortho(y: list[float]) -> None:
-    """In place: R <- R (3 I - R^T R) / 2 (so3.reorthonormalize_fast)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = y[6:15]
-    s00 = r00 * r00 + r10 * r10 + r20 * r20
-    s01 = r00 * r01 + r10 * r11 + r20 * r21
-    s02 = r00 * r02 + r10 * r12 + r20 * r22
-    s11 = r01 * r01 + r11 * r11 + r21 * r21
-    s12 = r01 * r02 + r11 * r12 + r21 * r22
-    s22 = r02 * r02 + r12 * r12 + r22 * r22
-    q00, q11, q22 = 3.0 - s00, 3.0 - s11, 3.0 - s22
-    q01, q02, q12 = -s01, -s02, -s12
-    y[6] = 0.5 * (r00 * q00 + r01 * q01 + r02 * q02)
-    y[7] = 0.5 * (r00 * q01 + r01 * q11 + r02 * q12)
-    y[8] = 0.5 * (r00 * q02 + r01 * q12 + r02 * q22)
-    y[9] = 0.5 * (r10 * q00 + r11 * q01 + r12 * q02)
-    y[10] = 0.5 * (r10 * q01 + r11 * q11 + r12 * q12)
-    y[11] = 0.5 * (r10 * q02 + r11 * q12 + r12 * q22)
-    y[12] = 0.5 * (r20 * q00 + r21 * q01 + r22 * q02)
-    y[13] = 0.5 * (r20 * q01 + r21 * q11 + r22 * q12)
-    y[14] = 0.5 * (r20 * q02 + r21 * q12 + r22 * q22)
 
 
 def _lag(T: tuple, Tc: tuple, a: float) -> tuple:
@@ -282,11 +246,17 @@ def _measure(ax: _Axis, v0: float, v1: float, v2: float, b: tuple, n: list[float
     )
 
 
+def _normals(rng: Any, n: int) -> list:
+    """n standard normals as floats from a NoiseStream (block-drawn) or a numpy Generator."""
+    return rng.normals(n) if isinstance(rng, NoiseStream) else rng.standard_normal(n).tolist()
+
+
 def _imu(
-    P: FastParams, t: float, y: Any, acc: Vec3, b_g: tuple, b_a: tuple, rng: np.random.Generator
-) -> tuple[tuple, tuple, ImuSample]:
-    """sensors.ImuModel.step in floats (same draws: 12 normals, same order)."""
-    n = rng.standard_normal(12).tolist()
+    P: FastParams, t: float, y: Any, acc: Vec3, b_g: tuple, b_a: tuple, rng: Any
+) -> tuple[tuple, tuple, tuple]:
+    """sensors.ImuModel.step in floats (same draws: 12 normals, same order); the sample as
+    (t, gyro 3, accel 3, temperature)."""
+    n = _normals(rng, 12)
     d0, d1, d2 = acc[0], acc[1], acc[2] - P.g_imu
     # specific force R^T (a - g e3)
     f0 = d0 * y[6] + d1 * y[9] + d2 * y[12]
@@ -297,9 +267,17 @@ def _imu(
     wg, wa = P.gyro.walk, P.accel.walk
     b_g = (b_g[0] + n[6] * wg, b_g[1] + n[7] * wg, b_g[2] + n[8] * wg)
     b_a = (b_a[0] + n[9] * wa, b_a[1] + n[10] * wa, b_a[2] + n[11] * wa)
-    return b_g, b_a, ImuSample(t, np.array(gy), np.array(ac), P.temperature)
+    return b_g, b_a, (t, *gy, *ac, P.temperature)
 
 
+def imu_sample(e: tuple) -> ImuSample:
+    """An `_imu` entry tuple as the sensors' ImuSample."""
+    return ImuSample(e[0], np.array(e[1:4]), np.array(e[4:7]), e[7])
+
+
+def mocap_sample(e: tuple) -> MocapSample:
+    """A `_mocap` entry tuple (t, x 3, q 4) as the sensors' MocapSample."""
+    return MocapSample(t=e[0], x=np.array(e[1:4]), q=np.array(e[4:8]))
 
 
 def _exp(w0: float, w1: float, w2: float) -> tuple:
@@ -322,12 +300,12 @@ def _exp(w0: float, w1: float, w2: float) -> tuple:
 
 def _mocap(
     P: FastParams, t: float, y: Any, t_next: float, queue: tuple, dropout: bool, dropped: int,
-    rng: np.random.Generator,
-) -> tuple[float, tuple, bool, int, MocapSample | None]:
-    """sensors.MocapModel.step in floats (same draws)."""
+    rng: Any,
+) -> tuple[float, tuple, bool, int, tuple | None]:
+    """sensors.MocapModel.step in floats (same draws); frames as (t, x 3, q 4)."""
     eps = 1e-9
     if t + eps >= t_next:
-        n = rng.standard_normal(6).tolist()
+        n = _normals(rng, 6)
         drop = False
         if P.m_pdrop > 0.0:
             u = rng.random()
@@ -337,7 +315,6 @@ def _mocap(
             dropped += 1
         else:
             ps, at = P.m_pos, P.m_att
-            x = np.array([y[0] + ps * n[0], y[1] + ps * n[1], y[2] + ps * n[2]])
             E = _exp(at * n[3], at * n[4], at * n[5])
             R = y[6:15]
             Rn = [
@@ -345,7 +322,8 @@ def _mocap(
                 for i in range(3)
                 for j in range(3)
             ]
-            queue = queue + ((t + P.m_lat, MocapSample(t=t, x=x, q=np.array(quat_from_entries(*Rn)))),)
+            frame = (t, y[0] + ps * n[0], y[1] + ps * n[1], y[2] + ps * n[2], *quat_from_entries(*Rn))
+            queue = queue + ((t + P.m_lat, frame),)
         t_next = t_next + P.m_period
         if t_next <= t:
             t_next = t + P.m_period
@@ -362,38 +340,32 @@ def _mocap(
 
 
 def fast_step(
-    P: FastParams, s: FastState, rng: np.random.Generator
-) -> tuple[FastState, ImuSample | None, MocapSample | None]:
-    """One integration step: the float twin of `plant.sim_step`."""
+    P: FastParams, s: FastState, rng: Any
+) -> tuple[FastState, tuple | None, tuple | None]:
+    """One integration step: the float twin of `plant.sim_step`.
+
+    rng: the seeded noise source (a `sensors.NoiseStream`, or a numpy Generator). Returns the new
+    state and, when produced this step, the IMU sample `(t, gyro 3, accel 3, temperature)` and
+    the released mocap frame `(t, x 3, q 4)` as flat float tuples (`imu_sample`/`mocap_sample`
+    make the sensors' dataclasses of them)."""
     h = P.h
     t0 = s.t
-    if P.rotors:
-        w_0 = _wrench4(P, _lag(s.T, s.T_cmd, P.a_zero))
-        w_h = _wrench4(P, _lag(s.T, s.T_cmd, P.a_half))
-        T1 = _lag(s.T, s.T_cmd, P.a_full)
-        w_1 = _wrench4(P, T1)
+    if P.theta_const is not None:
+        th0 = thh = th1 = P.theta_const
     else:
-        w_0 = w_h = w_1 = s.fM
-        T1 = s.T
-    th0, thh, th1 = P.theta(t0), P.theta(t0 + 0.5 * h), P.theta(t0 + h)
+        th0, thh, th1 = P.theta(t0), P.theta(t0 + 0.5 * h), P.theta(t0 + h)
     if P.has_force:
         F0, Fh, F1 = P.force(t0), P.force(t0 + 0.5 * h), P.force(t0 + h)
     else:
         F0 = Fh = F1 = _ZERO3
-    y = s.y
-    k1 = _deriv(P, y, w_0, th0, F0)
-    hh = 0.5 * h
-    k2 = _deriv(P, [a + hh * b for a, b in zip(y, k1)], w_h, thh, Fh)
-    k3 = _deriv(P, [a + hh * b for a, b in zip(y, k2)], w_h, thh, Fh)
-    k4 = _deriv(P, [a + h * b for a, b in zip(y, k3)], w_1, th1, F1)
-    h6 = h / 6.0
-    yn = [a + h6 * (p + 2.0 * q + 2.0 * r + u) for a, p, q, r, u in zip(y, k1, k2, k3, k4)]
-    _reortho(yn)
+    # RK4 with the exact lag inside, re-orthonormalised (kernel.rk4_step, compiled if numba is there)
+    y, T1, f1 = _kernel.rk4_step(s.y, s.T, s.T_cmd, s.fM, P.rotors, th0, thh, th1, F0, Fh, F1, P.kp)
+    yn = list(y)
     k = s.k + 1
     t = k * h
     # inertial acceleration now (for the accelerometer), eq:dx at the new state
     Fn = P.force(t) if P.has_force else _ZERO3
-    kf = w_1[0] / P.m
+    kf = f1 / P.m
     a = (-kf * yn[8] + Fn[0] / P.m, -kf * yn[11] + Fn[1] / P.m, P.g - kf * yn[14] + Fn[2] / P.m)
     contact = False
     if P.ground and not (yn[2] < P.z_ground or (yn[2] == P.z_ground and a[2] < 0.0)):
@@ -405,9 +377,10 @@ def fast_step(
     b_g, b_a, imu = s.b_g, s.b_a, None
     if k % P.imu_every == 0:
         b_g, b_a, imu = _imu(P, t, yn, a, b_g, b_a, rng)
-    m_next, queue, dropout, dropped, moc = _mocap(
-        P, t, yn, s.m_next, s.m_queue, s.m_dropout, s.m_dropped, rng
-    )
+    if t + 1e-9 >= s.m_next or s.m_queue:
+        m_next, queue, dropout, dropped, moc = _mocap(P, t, yn, s.m_next, s.m_queue, s.m_dropout, s.m_dropped, rng)
+    else:  # nothing to capture or release this step
+        m_next, queue, dropout, dropped, moc = s.m_next, s.m_queue, s.m_dropout, s.m_dropped, None
     out = FastState(t, k, tuple(yn), T1, s.T_cmd, s.fM, b_g, b_a, a, contact, m_next, queue, dropout, dropped)
     return out, imu, moc
 
@@ -424,7 +397,8 @@ def from_sim_state(s: Any) -> FastState:
         fM=(float(f), float(M[0]), float(M[1]), float(M[2])),
         b_g=tuple(float(v) for v in s.imu.b_g), b_a=tuple(float(v) for v in s.imu.b_a),
         a=tuple(float(v) for v in s.a), contact=bool(s.contact),
-        m_next=float(ms.t_next), m_queue=tuple(ms.queue), m_dropout=bool(ms.in_dropout),
+        m_next=float(ms.t_next), m_queue=tuple((float(tr), (float(smp.t), *map(float, smp.x), *map(float, smp.q)))
+                                               for tr, smp in ms.queue), m_dropout=bool(ms.in_dropout),
         m_dropped=int(ms.dropped),
     )  # fmt: skip
 
@@ -443,6 +417,7 @@ def to_sim_state(f: FastState) -> Any:
         rotor=RotorState(T=np.array(f.T), T_cmd=np.array(f.T_cmd)),
         f_M=(f.fM[0], np.array(f.fM[1:])),
         imu=ImuState(b_g=np.array(f.b_g), b_a=np.array(f.b_a)),
-        mocap=MocapState(t_next=f.m_next, queue=f.m_queue, in_dropout=f.m_dropout, dropped=f.m_dropped),
+        mocap=MocapState(t_next=f.m_next, queue=tuple((tr, mocap_sample(e)) for tr, e in f.m_queue),
+                         in_dropout=f.m_dropout, dropped=f.m_dropped),
         a=np.array(f.a), contact=f.contact,
     )  # fmt: skip

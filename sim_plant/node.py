@@ -29,16 +29,29 @@ from __future__ import annotations
 
 import argparse
 import time
+from math import isfinite
 from typing import Any
 
 import numpy as np
 
-from geol1.so3 import R_to_quat_fast
+from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
+
+from .rotor import RotorCommand
 
 DT = 1e-3
 PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}
 MOCAP_EVERY = 4
+_ZERO21 = [0.0] * 21
+
+
+def _i16(a: float) -> int:
+    return int(max(-32767, min(32767, round(a))))
+
+
+def _clip01(u: float) -> float:
+    """np.clip(u, 0, 1) for one finite float."""
+    return 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
 
 
 class PlantNode:
@@ -71,8 +84,8 @@ class PlantNode:
         self.sent = False
         self.done = False
         self.peers: dict[str, int] = {}
-        self._acts: dict[int, np.ndarray] = {}
-        self._mocap_last = None
+        self._acts: dict[int, tuple] = {}
+        self._entries = all(hasattr(plant, n) for n in ("imu_entries", "mocap_entries", "truth_entries"))
         self._keys = {n: bus.key(n) for n in ("ATT_POS_MOCAP", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
                                                "HIL_SENSOR", "HEARTBEAT", "GEOL1_LOOP_TIMING")}
         self.n_act = 0
@@ -82,8 +95,8 @@ class PlantNode:
         self.periods: list[float] = []
         self.exec_s: list[float] = []
         self.bad_actuators = 0
-        tr = plant.truth()
-        self._mocap_last = (0, np.array(R_to_quat_fast(tr.R)), np.asarray(tr.x, dtype=float))
+        x, _, _, R, _ = self._truth()
+        self._mocap_last = (0, list(quat_from_entries(*R)), x[0], x[1], x[2])  # (time_usec, q, x) floats
 
     # --- publications ---
     def _pub(self, name: str, msg: Any, t: float) -> None:
@@ -94,35 +107,45 @@ class PlantNode:
             ns = int(round(t * 1e9))
             self.rec.record(key, frame, ns if self.lockstep else None, ns)
 
+    def _samples(self) -> tuple[list, list]:
+        """(mocap frames, IMU samples) since the last call as flat float tuples: the plant's float
+        interface when it has one (SimPlant), else its `Plant` methods."""
+        p = self.plant
+        if self._entries:
+            return p.mocap_entries(), p.imu_entries()
+        moc = [(s.t, *map(float, s.x), *map(float, s.q)) for s in p.mocap()]
+        imu = [(s.t, *map(float, s.gyro), *map(float, s.accel), float(s.temperature)) for s in p.imu()]
+        return moc, imu
+
+    def _truth(self) -> tuple:
+        """(x, v, a, R 9 entries row-major, Omega) float tuples."""
+        if self._entries:
+            return self.plant.truth_entries()
+        tr = self.plant.truth()
+        return (tuple(map(float, tr.x)), tuple(map(float, tr.v)), tuple(map(float, tr.a)),
+                tuple(map(float, np.ravel(tr.R))), tuple(map(float, tr.Omega)))
+
     def _publish_tick(self) -> None:
-        k, t, M, p = self.k, self.k * DT, self.M, self.plant
-        for s in p.mocap():
-            self._mocap_last = (int(round(s.t * 1e6)), np.asarray(s.q, dtype=float), np.asarray(s.x, dtype=float))
+        k, t, M = self.k, self.k * DT, self.M
+        moc, imus = self._samples()
+        if moc:
+            e = moc[-1]
+            self._mocap_last = (int(round(e[0] * 1e6)), list(e[4:8]), e[1], e[2], e[3])
         if k % MOCAP_EVERY == 0:
-            us, q, x = self._mocap_last
-            self._pub("ATT_POS_MOCAP", M.MAVLink_att_pos_mocap_message(
-                us, [float(a) for a in q], float(x[0]), float(x[1]), float(x[2]), [0.0] * 21), t)
+            us, q, x0, x1, x2 = self._mocap_last
+            self._pub("ATT_POS_MOCAP", M.MAVLink_att_pos_mocap_message(us, q, x0, x1, x2, _ZERO21), t)
         if k % self.truth_every == 0:
-            tr = p.truth()
-            x, v, Om = tr.x, tr.v, tr.Omega
-            self._pub("LOCAL_POSITION_NED", M.MAVLink_local_position_ned_message(
-                k, float(x[0]), float(x[1]), float(x[2]), float(v[0]), float(v[1]), float(v[2])), t)
-            q = R_to_quat_fast(tr.R)
-
-            def i16(a):
-                return int(max(-32767, min(32767, round(a))))
-
+            x, v, a, R, Om = self._truth()
+            self._pub("LOCAL_POSITION_NED", M.MAVLink_local_position_ned_message(k, x[0], x[1], x[2], v[0], v[1], v[2]),
+                      t)
             self._pub("HIL_STATE_QUATERNION", M.MAVLink_hil_state_quaternion_message(
-                k * 1000, [float(a) for a in q], float(Om[0]), float(Om[1]), float(Om[2]), 0, 0,
-                int(round(-x[2] * 1000)), i16(v[0] * 100), i16(v[1] * 100), i16(v[2] * 100), 0, 0,
-                i16(tr.a[0] / 9.81e-3), i16(tr.a[1] / 9.81e-3), i16(tr.a[2] / 9.81e-3)), t)
-        imus = p.imu()
+                k * 1000, list(quat_from_entries(*R)), Om[0], Om[1], Om[2], 0, 0,
+                int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
+                _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3)), t)
         if imus:
             s = imus[-1]
-            g, a = s.gyro, s.accel
             self._pub("HIL_SENSOR", M.MAVLink_hil_sensor_message(
-                k * 1000, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
-                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s.temperature), 0x3F, 0), t)
+                k * 1000, s[4], s[5], s[6], s[1], s[2], s[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s[7]), 0x3F, 0), t)
         if k % 1000 == 0:
             self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(13, 0, 0, 0, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second
@@ -135,15 +158,14 @@ class PlantNode:
 
     def _collect_actuators(self) -> None:
         while (m := self.act_sub.poll()) is not None:
-            u = np.asarray(m.controls[:4], dtype=float)
-            if not np.all(np.isfinite(u)):
+            c = m.controls
+            u0, u1, u2, u3 = float(c[0]), float(c[1]), float(c[2]), float(c[3])
+            if not (isfinite(u0) and isfinite(u1) and isfinite(u2) and isfinite(u3)):
                 self.bad_actuators += 1
                 continue
-            self._acts[int(round(m.time_usec / 1000))] = np.clip(u, 0.0, 1.0)
+            self._acts[int(round(m.time_usec / 1000))] = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3))
 
-    def _apply(self, u: np.ndarray) -> None:
-        from geol1.sim_plant.rotor import RotorCommand
-
+    def _apply(self, u: tuple) -> None:
         self.plant.apply(RotorCommand(u))
         self.n_act += 1
 
@@ -245,6 +267,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from geol1.protocols.shell import close_process, open_process
+
     from geol1.scenario import load_scenario
 
     sc = load_scenario(args.scenario)

@@ -42,17 +42,28 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from geol1.config import ConfigError, frozen_array, from_dict, positive, require
+from geol1.config import ConfigError, from_dict, frozen_array, positive, require
 from geol1.frames import up_to_ned
 from geol1.so3 import R_to_euler_zyx, R_to_quat, euler_zyx_to_R
 from geol1.vehicle import AddedMass, Vehicle
 
 from . import fast as _fast
+from . import kernel as _kernel
 from . import rotor as rot
 from .disturbances import Disturbance, disturbance_from_dict
 from .dynamics import SO3_SLOTS, PlantParams, PlantState, derivative, gravity_moment
 from .integrator import rk4_step
-from .sensors import ImuModel, ImuSample, ImuState, ImuTruth, MocapModel, MocapSample, MocapState, MocapTruth
+from .sensors import (
+    ImuModel,
+    ImuSample,
+    ImuState,
+    ImuTruth,
+    MocapModel,
+    MocapSample,
+    MocapState,
+    MocapTruth,
+    NoiseStream,
+)
 
 INPUT_MODES = ("rotors", "direct")
 _TOL = 1e-9  # relative tolerance for "dt is a multiple of the step"
@@ -374,7 +385,11 @@ class SimPlant:
         self.model = SimModel(vehicle, cfg or PlantConfig())
         self.fast = fast
         self._P = _fast.FastParams.of(self.model)
+        self._dropouts = self.model.cfg.mocap.dropout_prob > 0.0
         self.reset(seed)
+        if fast:  # load (or compile) the numba kernel now, not inside the first tick of a run
+            fs, z = self._fs, (0.0, 0.0, 0.0)
+            _kernel.rk4_step(fs.y, fs.T, fs.T_cmd, fs.fM, self._P.rotors, z, z, z, z, z, z, self._P.kp)
 
     @property
     def t(self) -> float:
@@ -391,11 +406,12 @@ class SimPlant:
 
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
-        s, imu0, mocap0 = sim_init(self.model, self.rng)
+        self.noise = NoiseStream(self.rng)  # every sensor draw comes from here (block-drawn)
+        s, imu0, mocap0 = sim_init(self.model, self.noise)
         self._s = s
         self._fs = _fast.from_sim_state(s)
-        self._imu: list[ImuSample] = [imu0]
-        self._mocap: list[MocapSample] = [] if mocap0 is None else [mocap0]
+        self._imu: list[tuple] = [_imu_entry(imu0)]
+        self._mocap: list[tuple] = [] if mocap0 is None else [_mocap_entry(mocap0)]
 
     def apply(self, actuators: rot.RotorCommand | rot.WrenchCommand) -> None:
         if not self.fast:
@@ -420,19 +436,23 @@ class SimPlant:
         n = round(dt / h) if math.isfinite(dt) else 0
         if n < 1 or abs(n * h - dt) > _TOL * max(1.0, dt):
             raise ValueError(f"advance(dt={dt!r}): dt must be a positive multiple of plant.dt = {h}")
-        saved = (self._s, self._fs, len(self._imu), len(self._mocap), self.rng.bit_generator.state)
+        # rollback point: at most 12 (IMU) + 6 (mocap) normals and 1 uniform (dropouts) per step
+        saved = (self._s, self._fs, len(self._imu), len(self._mocap),
+                 self.noise.mark(18 * n, n if self._dropouts else 0))
         for _ in range(n):
             if self.fast:
-                self._fs, imu, mocap = _fast.fast_step(self._P, self._fs, self.rng)
+                self._fs, imu, mocap = _fast.fast_step(self._P, self._fs, self.noise)
                 finite = math.isfinite(sum(self._fs.y))
             else:
                 with np.errstate(over="ignore", invalid="ignore"):  # checked just below
-                    self._s, imu, mocap = sim_step(self.model, self._s, self.rng)
+                    self._s, imu_s, mocap_s = sim_step(self.model, self._s, self.noise)
+                imu = None if imu_s is None else _imu_entry(imu_s)
+                mocap = None if mocap_s is None else _mocap_entry(mocap_s)
                 finite = all(bool(np.all(np.isfinite(a))) for a in self._s.body.as_tuple())
             if not finite:  # the integration blew up: restore everything, then say so
                 self._s, self._fs = saved[0], saved[1]
                 del self._imu[saved[2]:], self._mocap[saved[3]:]
-                self.rng.bit_generator.state = saved[4]
+                self.noise.restore(saved[4])
                 raise FloatingPointError(
                     f"plant state became non-finite in advance(dt={dt}) from t = {self.t}; state kept"
                 )
@@ -442,17 +462,48 @@ class SimPlant:
                 self._mocap.append(mocap)
 
     def imu(self) -> tuple[ImuSample, ...]:
-        out, self._imu = tuple(self._imu), []
+        out, self._imu = tuple(_fast.imu_sample(e) for e in self._imu), []
         return out
 
     def mocap(self) -> tuple[MocapSample, ...]:
-        out, self._mocap = tuple(self._mocap), []
+        out, self._mocap = tuple(_fast.mocap_sample(e) for e in self._mocap), []
         return out
 
     def truth(self) -> Truth:
         if self.fast:
             return fast_truth(self._P, self._fs)
         return sim_truth(self.model, self._s)
+
+    # --- the float interface (optional for a `Plant`; the plant process uses it when present) ---
+
+    def imu_entries(self) -> list[tuple]:
+        """`imu()` as flat float tuples (t, gyro 3, accel 3, temperature), without numpy."""
+        out, self._imu = self._imu, []
+        return out
+
+    def mocap_entries(self) -> list[tuple]:
+        """`mocap()` as flat float tuples (t, x 3, q 4 (w, x, y, z)), without numpy."""
+        out, self._mocap = self._mocap, []
+        return out
+
+    def truth_entries(self) -> tuple[tuple, tuple, tuple, tuple, tuple]:
+        """(x, v, a, R 9 entries row-major, Omega) of `truth()` as float tuples."""
+        if not self.fast:
+            tr = sim_truth(self.model, self._s)
+            return (tuple(map(float, tr.x)), tuple(map(float, tr.v)), tuple(map(float, tr.a)),
+                    tuple(map(float, np.ravel(tr.R))), tuple(map(float, tr.Omega)))
+        s = self._fs
+        y = s.y
+        return y[0:3], y[3:6], s.a, y[6:15], y[15:18]
+
+
+def _imu_entry(smp: ImuSample) -> tuple:
+    g, a = smp.gyro, smp.accel
+    return (smp.t, float(g[0]), float(g[1]), float(g[2]), float(a[0]), float(a[1]), float(a[2]), smp.temperature)
+
+
+def _mocap_entry(smp: MocapSample) -> tuple:
+    return (smp.t, *map(float, smp.x), *map(float, smp.q))
 
 
 def _rotor_cmd_floats(u: Any, P: _fast.FastParams) -> tuple:

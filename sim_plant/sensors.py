@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +55,78 @@ def specific_force(R: Array, a: Array, g: float = G) -> Array:
     """Specific force R^T (a - g e3) (m/s^2, body FRD) for inertial acceleration a (NED)."""
     v = np.asarray(a, dtype=float) - g * e3
     return (v[..., None, :] @ np.asarray(R, dtype=float))[..., 0, :]
+
+
+# --- the noise source ------------------------------------------------------------------------
+
+
+class NoiseStream:
+    """A seeded numpy Generator's draws served from blocks: what the plant's sensor models take as
+    `rng`. It answers the two calls the models make, `standard_normal(size)` and `random()`,
+    plus `normals(n)` (a list of floats, for the float step of `sim_plant.fast`). Normals come from
+    blocks of `block` drawn with `gen.standard_normal(block)`, uniforms from blocks of `ublock`
+    drawn with `gen.random(ublock)`, each refilled when exhausted. The sequence is a pure function
+    of the seed and of the order of requests, so the same seed gives the same samples. numpy's
+    normals are drawn sequentially from the bit generator, so while only normals are requested
+    (the default sensors: no mocap dropouts) the samples are exactly those of direct
+    `gen.standard_normal` calls; with dropouts enabled the uniforms come from their own blocks and
+    the sequence differs from drawing each request directly (documented change; a direct draw
+    costs ~1 us per call on the 1 kHz path, plus a Generator-state snapshot per step for the
+    plant's rollback).
+
+    `mark(n_normals, n_uniforms)` / `restore(mark)`: a cheap rollback point for the next requests
+    of up to that many draws (the Generator's own state is saved only when a refill could happen
+    within them)."""
+
+    def __init__(self, gen: np.random.Generator, block: int = 4096, ublock: int = 256) -> None:
+        if block < 1 or ublock < 1:
+            raise ValueError(f"NoiseStream blocks must be >= 1, got {block}, {ublock}")
+        self.gen = gen
+        self.block = int(block)
+        self.ublock = int(ublock)
+        self._n: list[float] = []
+        self._i = 0
+        self._u: list[float] = []
+        self._ui = 0
+
+    def normals(self, n: int) -> list[float]:
+        """The next n standard normals."""
+        i = self._i
+        j = i + n
+        if j > len(self._n):
+            rest = self._n[i:]
+            self._n = rest + self.gen.standard_normal(max(self.block, n - len(rest))).tolist()
+            i, j = 0, n
+        self._i = j
+        return self._n[i:j]
+
+    def standard_normal(self, size: Any = None) -> Any:
+        """Generator.standard_normal's interface (a float for size None, else an array)."""
+        if size is None:
+            return self.normals(1)[0]
+        shape = (size,) if isinstance(size, int) else tuple(size)
+        n = int(np.prod(shape)) if shape else 1
+        return np.array(self.normals(n), dtype=float).reshape(shape)
+
+    def random(self) -> float:
+        """One uniform draw in [0, 1)."""
+        if self._ui >= len(self._u):
+            self._u = self.gen.random(self.ublock).tolist()
+            self._ui = 0
+        u = self._u[self._ui]
+        self._ui += 1
+        return u
+
+    def mark(self, n_normals: int, n_uniforms: int) -> tuple:
+        st = None
+        if self._i + n_normals > len(self._n) or self._ui + n_uniforms > len(self._u):
+            st = self.gen.bit_generator.state
+        return (self._n, self._i, self._u, self._ui, st)
+
+    def restore(self, mark: tuple) -> None:
+        self._n, self._i, self._u, self._ui, st = mark
+        if st is not None:
+            self.gen.bit_generator.state = st
 
 
 # --- IMU -------------------------------------------------------------------------------------

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-
-from geol1.vehicle import Vehicle, thrust_to_command
 from geol1.sim_plant import rotor as rot
 from geol1.sim_plant.plant import PlantConfig, SimPlant
+
+from geol1.vehicle import Vehicle, thrust_to_command
 
 V = Vehicle(motor_tau=0.02)
 
@@ -78,3 +78,55 @@ def test_fast_step_equals_readable_step(name):
     sa, sb = a.state, b.state
     np.testing.assert_allclose(sa.imu.b_g, sb.imu.b_g, atol=1e-15)
     assert sa.mocap.dropped == sb.mocap.dropped
+
+
+def test_compiled_kernel_equals_its_interpreted_source():
+    from geol1.sim_plant import kernel
+
+    rng = np.random.default_rng(9)
+    P = SimPlant(V, PlantConfig.from_dict(CASES["case-II-rotors"]))._P
+    for k in range(50):
+        y = tuple(rng.normal(size=18).tolist())
+        T, Tc = tuple(rng.uniform(0, 6, 4).tolist()), tuple(rng.uniform(0, 6, 4).tolist())
+        fM = tuple(rng.normal(size=4).tolist())
+        th = [tuple(rng.normal(size=3).tolist()) for _ in range(6)]
+        for rotors in (True, False):
+            a = kernel.rk4_step(y, T, Tc, fM, rotors, *th, P.kp)
+            b = kernel.rk4_step_py(y, T, Tc, fM, rotors, *th, tuple(np.asarray(P.kp).tolist()))
+            np.testing.assert_allclose(a[0], b[0], rtol=1e-13, atol=1e-13)
+            np.testing.assert_allclose(a[1], b[1], rtol=1e-13, atol=1e-13)
+            assert a[2] == pytest.approx(b[2], rel=1e-13)
+    if kernel.HAVE_NUMBA:
+        assert kernel.rk4_step is not kernel.rk4_step_py
+
+
+def test_noise_stream_is_seeded_blocked_and_rolls_back_across_refills():
+    from geol1.sim_plant.sensors import NoiseStream
+
+    a, b = NoiseStream(np.random.default_rng(3), block=10, ublock=4), NoiseStream(np.random.default_rng(3))
+    draws_a = [a.normals(3) for _ in range(20)] + [a.standard_normal((2, 3)).ravel().tolist()]
+    draws_b = [b.normals(3) for _ in range(20)] + [b.standard_normal((2, 3)).ravel().tolist()]
+    assert len({len(d) for d in draws_a[:20]}) == 1 and len(draws_a[-1]) == 6
+    flat = sum(draws_a, [])
+    assert abs(np.mean(flat)) < 0.5 and 0.5 < np.std(flat) < 1.5  # standard normals
+    # normals only: the blocks are the Generator's own sequence, whatever the block size
+    assert draws_a == draws_b
+    direct = np.random.default_rng(3)
+    assert flat == direct.standard_normal(66).tolist()
+    # with uniforms in between, the block draws order them differently from direct draws
+    e, f = NoiseStream(np.random.default_rng(3), block=10, ublock=4), np.random.default_rng(3)
+    assert [e.normals(3), e.random(), e.normals(3)] != [f.standard_normal(3).tolist(), f.random(),
+                                                       f.standard_normal(3).tolist()]
+    # same seed and block -> same sequence; rollback restores it even across a refill
+    c = NoiseStream(np.random.default_rng(3), block=10, ublock=4)
+    assert [c.normals(3) for _ in range(20)] + [c.standard_normal((2, 3)).ravel().tolist()] == draws_a
+    d = NoiseStream(np.random.default_rng(5), block=10, ublock=4)
+    d.normals(8)
+    mk = d.mark(18, 3)  # 2 left in the block: a refill can happen
+    first = [d.normals(6), [d.random() for _ in range(3)]]
+    d.restore(mk)
+    assert [d.normals(6), [d.random() for _ in range(3)]] == first
+    mk = d.mark(1, 0)  # no refill possible: the Generator's state is not even read
+    assert mk[-1] is None
+    with pytest.raises(ValueError):
+        NoiseStream(np.random.default_rng(0), block=0)
