@@ -193,6 +193,7 @@ class Controller:
 
 
 _NAN3 = (math.nan, math.nan, math.nan)
+_Z12 = [0.0] * 12  # the unused HIL_ACTUATOR_CONTROLS channels
 _Z3 = (0.0, 0.0, 0.0)
 _LEVEL_F = (0.0, 0.0, -1.0)  # a thrust direction for level attitude (failsafe)
 
@@ -326,8 +327,9 @@ class OnboardCore:
                         s0 = est.init()
                     self.x_est = est.to_fast(s0)
                 mocap_R = self.mocap_R if (t - self.mocap_t) <= cfg.mocap_timeout else None
+                trust = self._sp_trust if (self.sp is not None and self.sm.state is _FLYING) else 1.0  # _acc_trust
                 self.x_est, imu_ok, _, _, _ = est.step_fast(self.x_est, imu.t, imu.gyro, imu.accel, cfg.estimator,
-                                                            mocap_R, self._acc_trust(), self.mocap_t)
+                                                            mocap_R, trust, self.mocap_t)
         acks = []
         events: list = []
         cmd = None
@@ -550,7 +552,7 @@ class SilBackend:
 
     def _send(self, u: list[float], tick: int, armed: bool) -> None:
         us = max(tick, 0) * 1000
-        msg = self._Act(us, u + [0.0] * 12, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
+        msg = self._Act(us, u + _Z12, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
         frame = self.node.codec.encode(msg)
         t_pub = us * 1e-6
         self.node.bus.publish(self.key, frame, t_pub)
@@ -624,7 +626,8 @@ class OnboardNode:
         self.gcs_cmd_sub = self.node.subscribe("COMMAND_LONG", "gcs", latest=False)
         self.truth_sub = self.node.subscribe("HIL_STATE_QUATERNION", "plant", latest=False) if truth_attitude else None
         self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False)
-        self._truth: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._truth: dict[int, tuple] = {}
+        self._keys: dict[str, str] = {}  # message name -> this process's key
         self._M = dialect
         self.pending: ImuSample | None = None
         self.ground_alive = True
@@ -644,7 +647,9 @@ class OnboardNode:
     # --- publishing with logging ---
     def publish(self, msg: Any, t_pub: float | None) -> None:
         frame = self.node.codec.encode(msg)
-        key = self.bus.key(msg.msgname)
+        key = self._keys.get(msg.msgname)
+        if key is None:
+            key = self._keys[msg.msgname] = self.bus.key(msg.msgname)
         self.bus.publish(key, frame, t_pub)
         if t_pub is None:
             t_pub = self.core.sm.last_imu

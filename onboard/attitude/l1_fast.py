@@ -17,7 +17,7 @@ unchanged, M = (0, 0, 0) and ok = False (the caller must not mix or must command
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -50,6 +50,7 @@ class L1Compiled:
     a: float  # C(s) pole (rad/s), for deriv
     Gamma: float
     eps: float
+    K: tuple = ()  # (J, Ji, A0i, k_R_hat, k_R_tilde, k_Om, c, dt, hk, hG, h2G, theta_max, alpha): the kernels' view
 
 
 def _flat(A) -> tuple:
@@ -64,14 +65,16 @@ def compile_gains(g: L1Gains, J: np.ndarray, dt: float = 1e-3, *, for_deriv: boo
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
     J = np.asarray(J, dtype=float)
-    return L1Compiled(
+    c = L1Compiled(
         J=_flat(J), Ji=_flat(np.linalg.inv(J)),
         A0i=_flat(np.linalg.inv(J + dt * g.k_Omega_tilde * np.eye(3))),
         k_R_hat=float(g.k_R_hat), k_R_tilde=float(g.k_R_tilde), k_Om=float(g.k_Omega_tilde),
         c=float(g.c), dt=float(dt), hk=float(dt * g.k_Omega_tilde), hG=float(dt * g.Gamma),
-        h2G=float(dt * dt * g.Gamma), theta_max=float(g.theta_max), alpha=lowpass_alpha(g.a, dt),
+        h2G=float(dt * dt * g.Gamma), theta_max=float(g.theta_max), alpha=float(lowpass_alpha(g.a, dt)),
         a=float(g.a), Gamma=float(g.Gamma), eps=float(g.eps),
     )
+    K = (c.J, c.Ji, c.A0i, c.k_R_hat, c.k_R_tilde, c.k_Om, c.c, c.dt, c.hk, c.hG, c.h2G, c.theta_max, c.alpha)
+    return replace(c, K=K)
 
 
 def state_from(s: L1State) -> tuple:
@@ -94,6 +97,11 @@ def _all_finite(*seqs) -> bool:
 
 def _core(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     """The law at one instant: M and the quantities the state update needs (inputs finite)."""
+    return _core_k(x, R, Omega, R_d, Omega_d, dOmega_d, c.K)
+
+
+def _core_k(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, K: tuple):
+    """`_core` over the constants tuple `L1Compiled.K` (a plain-tuple kernel: numba can compile it)."""
     (h00, h01, h02, h10, h11, h12, h20, h21, h22, wh0, wh1, wh2,
      th0, th1, th2, tf0, tf1, tf2) = x
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
@@ -101,8 +109,9 @@ def _core(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     w0, w1, w2 = Omega
     od0, od1, od2 = Omega_d
     ad0, ad1, ad2 = dOmega_d
-    J00, J01, J02, J10, J11, J12, J20, J21, J22 = c.J
-    I00, I01, I02, I10, I11, I12, I20, I21, I22 = c.Ji
+    J, Ji, _, kRh, kRt, kOm, cc = K[0], K[1], K[2], K[3], K[4], K[5], K[6]
+    J00, J01, J02, J10, J11, J12, J20, J21, J22 = J
+    I00, I01, I02, I10, I11, I12, I20, I21, I22 = Ji
 
     # E = R_d^T R -> e_R (eq:eRdef);  R^T R_d = E^T
     E01 = d00 * r01 + d10 * r11 + d20 * r21
@@ -197,7 +206,6 @@ def _core(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     P21 = B20 * Q10 + B21 * Q11 + B22 * Q12
     P22 = B20 * Q20 + B21 * Q21 + B22 * Q22
 
-    kRh, kRt, kOm = c.k_R_hat, c.k_R_tilde, c.k_Om
     # mu_hat_1 (hatmu1)
     mh0 = -kRh * erh0 - kOm * eoh0
     mh1 = -kRh * erh1 - kOm * eoh1
@@ -231,7 +239,6 @@ def _core(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     M2 = J20 * g0 + J21 * g1 + J22 * g2 + (w0 * jw1 - w1 * jw0)
 
     # w = Q Omega - c J^-T e_R~  (y = P^T (w - Omega_hat), eq:y)
-    cc = c.c
     ww0 = qw0 - cc * (I00 * ert0 + I10 * ert1 + I20 * ert2)
     ww1 = qw1 - cc * (I01 * ert0 + I11 * ert1 + I21 * ert2)
     ww2 = qw2 - cc * (I02 * ert0 + I12 * ert1 + I22 * ert2)
@@ -241,17 +248,33 @@ def _core(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
 
 def step(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     """One tick: (x_next, (M1, M2, M3), ok). R, R_d: 9 floats row-major; vectors: 3 floats."""
-    if not _all_finite(R, Omega, R_d, Omega_d, dOmega_d):
+    return _step_k(x, R, Omega, R_d, Omega_d, dOmega_d, c.K)
+
+
+def _step_k(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, K: tuple):
+    """`step` over the constants tuple `L1Compiled.K` (a plain-tuple kernel: numba can compile it)."""
+    tot = 0.0  # every input finite? (v * 0 is nan for nan/inf, 0 otherwise: no overflow)
+    for v in R:
+        tot += v * 0.0
+    for v in Omega:
+        tot += v * 0.0
+    for v in R_d:
+        tot += v * 0.0
+    for v in Omega_d:
+        tot += v * 0.0
+    for v in dOmega_d:
+        tot += v * 0.0
+    if tot != 0.0:
         return x, (0.0, 0.0, 0.0), False
     (M0, M1, M2, erh0, erh1, erh2, whd0, whd1, whd2, dwhd0, dwhd1, dwhd2, mh0, mh1, mh2,
-     ww0, ww1, ww2, P00, P01, P02, P10, P11, P12, P20, P21, P22) = _core(
-        x, R, Omega, R_d, Omega_d, dOmega_d, c)
+     ww0, ww1, ww2, P00, P01, P02, P10, P11, P12, P20, P21, P22) = _core_k(
+        x, R, Omega, R_d, Omega_d, dOmega_d, K)
     (h00, h01, h02, h10, h11, h12, h20, h21, h22, wh0, wh1, wh2,
      th0, th1, th2, tf0, tf1, tf2) = x
-    J00, J01, J02, J10, J11, J12, J20, J21, J22 = c.J
-    kRh, kOm = c.k_R_hat, c.k_Om
+    J00, J01, J02, J10, J11, J12, J20, J21, J22 = K[0]
+    kRh, kOm = K[3], K[5]
     # --- implicit update of (Omega_hat, theta_hat) over dt (see l1 docstring) -------------------
-    h, hG = c.dt, c.hG
+    h, hG = K[7], K[9]
     # rhs_base = J Omega_hat + h (-k_R_hat e_R^ + k_Om w_d^ - theta_f - J (Omega_hat x w_d^ - dw_d^))
     gy0 = wh1 * whd2 - wh2 * whd1 - dwhd0
     gy1 = wh2 * whd0 - wh0 * whd2 - dwhd1
@@ -273,7 +296,7 @@ def step(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     b1 = rb1 + h * (P10 * t0 + P11 * t1 + P12 * t2)
     b2 = rb2 + h * (P20 * t0 + P21 * t1 + P22 * t2)
     # A = J + h k I + h^2 Gamma P P^T (symmetric), solve A Omega_hat+ = b by the adjugate
-    h2G, hk = c.h2G, c.hk
+    h2G, hk = K[10], K[8]
     S00 = J00 + hk + h2G * (P00 * P00 + P01 * P01 + P02 * P02)
     S01 = J01 + h2G * (P00 * P10 + P01 * P11 + P02 * P12)
     S02 = J02 + h2G * (P00 * P20 + P01 * P21 + P02 * P22)
@@ -302,14 +325,14 @@ def step(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     a1 = th1 + hG * (P01 * q0 + P11 * q1 + P21 * q2)
     a2 = th2 + hG * (P02 * q0 + P12 * q1 + P22 * q2)
     nrm = _sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    tm = c.theta_max
+    tm = K[11]
     if nrm > tm:
         k = tm / nrm
         a0, a1, a2 = a0 * k, a1 * k, a2 * k
         e0 = rb0 + h * (P00 * a0 + P01 * a1 + P02 * a2)
         e1 = rb1 + h * (P10 * a0 + P11 * a1 + P12 * a2)
         e2 = rb2 + h * (P20 * a0 + P21 * a1 + P22 * a2)
-        K00, K01, K02, K10, K11, K12, K20, K21, K22 = c.A0i
+        K00, K01, K02, K10, K11, K12, K20, K21, K22 = K[2]
         n0 = K00 * e0 + K01 * e1 + K02 * e2
         n1 = K10 * e0 + K11 * e1 + K12 * e2
         n2 = K20 * e0 + K21 * e1 + K22 * e2
@@ -332,7 +355,7 @@ def step(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, c: L1Compiled):
     G20 = -ca * x1 + cb * x0 * x2
     G12 = -ca * x0 + cb * x1 * x2
     G21 = ca * x0 + cb * x1 * x2
-    al = c.alpha
+    al = K[12]
     xn = (
         h00 * G00 + h01 * G10 + h02 * G20, h00 * G01 + h01 * G11 + h02 * G21,
         h00 * G02 + h01 * G12 + h02 * G22,
