@@ -152,14 +152,16 @@ def gravity_moment_of(R: np.ndarray, p) -> np.ndarray:
     """m_a g (r_a x R^T e3) (N m, body) for a PlantParams or a PlantBatch (sim_plant.dynamics.gravity_moment)."""
     if isinstance(p, PlantBatch):
         return _cross(p.per_element(p.mg_r, R.ndim - 2), R[..., 2, :])
-    return gravity_moment(R, p)
+    return gravity_moment(R, p)  # sim_plant's
 
 
 def _plant_consts(p):
-    """(J_true^T, J_true^-T, mg_r) shaped for `attitude_derivative` (per plant for a PlantBatch)."""
+    """(J_true^T, J_true^-T, G^T) shaped for `attitude_derivative` (per plant for a PlantBatch), with
+    G = hat(m_a g r_a): the gravity moment m_a g (r_a x b) = G b is linear in b = R^T e3."""
     if isinstance(p, PlantBatch):
-        return p.J_true.transpose(0, 2, 1), p.J_true_inv.transpose(0, 2, 1), p.mg_r[:, None, :]
-    return p.J_true.T, p.J_true_inv.T, (p.added.m_a * p.vehicle.g) * np.asarray(p.added.r_a, float)
+        return p.J_true.transpose(0, 2, 1), p.J_true_inv.transpose(0, 2, 1), hat(p.mg_r).transpose(0, 2, 1)
+    mgr = (p.added.m_a * p.vehicle.g) * np.asarray(p.added.r_a, float)
+    return p.J_true.T, p.J_true_inv.T, hat(mgr).T
 
 
 def attitude_derivative(R, Omega, M, theta_t, p, consts=None):
@@ -169,25 +171,23 @@ def attitude_derivative(R, Omega, M, theta_t, p, consts=None):
     `p`: PlantParams, or a PlantBatch (then the batch's first axis runs over its plants).
     `consts`: `_plant_consts(p)`, precomputed by a caller in a loop.
     """
-    JtT, JtiT, mgr = _plant_consts(p) if consts is None else consts
-    batched = isinstance(p, PlantBatch)
+    JtT, JtiT, GT = _plant_consts(p) if consts is None else consts
+    b = R[..., 2, :]  # R^T e3
     shp = Omega.shape
-    if batched:  # (k, n, 3) @ (k, 3, 3): one small GEMM per plant
+    if isinstance(p, PlantBatch):  # (k, n, 3) @ (k, 3, 3): one small GEMM per plant
         k = shp[0]
         JOm = (Omega.reshape(k, -1, 3) @ JtT).reshape(shp)
-        b = R[..., 2, :].reshape(k, -1, 3)  # R^T e3
-        grav = _cross(mgr, b).reshape(shp)
+        grav = (b.reshape(k, -1, 3) @ GT).reshape(shp)
+        tau = M - _cross(Omega, JOm) + theta_t + grav
+        Omega_dot = (tau.reshape(k, -1, 3) @ JtiT).reshape(shp)
     else:
-        JOm = Omega @ JtT
-        grav = _cross(mgr, R[..., 2, :])
-    tau = M - _cross(Omega, JOm) + theta_t + grav
+        tau = M - _cross(Omega, Omega @ JtT) + theta_t + b @ GT
+        Omega_dot = tau @ JtiT
     w0, w1, w2 = Omega[..., None, 0], Omega[..., None, 1], Omega[..., None, 2]
     c0, c1, c2 = R[..., :, 0], R[..., :, 1], R[..., :, 2]
     # R hat(w): column 0 = c1 w2 - c2 w1, column 1 = c2 w0 - c0 w2, column 2 = c0 w1 - c1 w0
     R_dot = np.stack([c1 * w2 - c2 * w1, c2 * w0 - c0 * w2, c0 * w1 - c1 * w0], axis=-1)
-    if batched:
-        return R_dot, (tau.reshape(k, -1, 3) @ JtiT).reshape(shp)
-    return R_dot, tau @ JtiT
+    return R_dot, Omega_dot
 
 
 def _saturate(M, M_max):
