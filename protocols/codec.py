@@ -342,6 +342,36 @@ def _fast(msg_id: int) -> tuple[Any, Any]:
 
 
 _FIELDS: dict[int, Any] = {}
+_BUILDERS: dict[str, Any] = {}
+_MISSING = object()
+
+
+def _compile_builder(cls: type) -> Any:
+    """`Codec.message` for one class as a function of keyword arguments (same defaults,
+    conversions and errors as `Codec._message_ref`)."""
+    name = cls.msgname
+    params, body = [], []
+    for fname, ftype, n in field_specs(cls):
+        params.append(f"{fname}=_MISSING")
+        if ftype == "char":
+            body.append(f"    if {fname} is _MISSING:\n        {fname} = b''\n"
+                        f"    elif _isinstance({fname}, _str):\n        {fname} = {fname}.encode()")
+        elif n:
+            conv = "_float" if ftype in ("float", "double") else "_int"
+            body.append(f"    if {fname} is _MISSING:\n        {fname} = [0] * {n}\n    else:\n"
+                        f"        {fname} = _list(_map({conv}, {fname}))\n"
+                        f"        if _len({fname}) != {n}:\n"
+                        f"            raise _ValueError(f\"{name}.{fname}: expected {n} values, got {{_len({fname})}}\")")
+        else:
+            body.append(f"    if {fname} is _MISSING:\n        {fname} = 0")
+    src = (f"def build({', '.join(params + ['**_unknown'])}):\n" + "\n".join(body) + "\n"
+           f"    if _unknown:\n        raise _ValueError(f\"{name}: unknown field(s) {{_sorted(_unknown)}} (known: {{_cls.fieldnames}})\")\n"
+           f"    return _cls({', '.join(f'{f}={f}' for f in cls.fieldnames)})\n")
+    # builtins under private names: fields may be called `len`, `type`, ...
+    ns = {"_MISSING": _MISSING, "_cls": cls, "_float": float, "_int": int, "_list": list, "_map": map,
+          "_len": len, "_isinstance": isinstance, "_str": str, "_sorted": sorted, "_ValueError": ValueError}
+    exec(compile(src, f"<geol1 message {name}>", "exec"), ns)
+    return ns["build"]
 
 
 def frame_fields(frame: Any) -> tuple[str, dict[str, Any], int, int] | None:
@@ -435,6 +465,16 @@ class Codec:
     @staticmethod
     def message(name: str, /, **values: Any) -> Any:
         """Build a dialect message by name; omitted fields are 0 (arrays of 0, empty strings)."""
+        build = _BUILDERS.get(name)
+        if build is None:
+            if name not in MSG_CLASSES:
+                raise ValueError(f"unknown MAVLink message {name!r} in the geol1 dialect")
+            build = _BUILDERS[name] = _compile_builder(MSG_CLASSES[name])
+        return build(**values)
+
+    @staticmethod
+    def _message_ref(name: str, /, **values: Any) -> Any:
+        """`message`, interpreted field by field (the reference the compiled builders follow)."""
         try:
             cls = MSG_CLASSES[name]
         except KeyError:

@@ -238,3 +238,35 @@ def test_logger_fast_path_writes_the_same_file_as_the_object_path(tmp_path, seed
         paths.append(p)
     a, b = (p.read_bytes() for p in paths)
     assert len(a) > 20_000 and a == b
+
+
+def _outcome(fn, *a, **kw):
+    try:
+        m = fn(*a, **kw)
+    except Exception as exc:  # noqa: BLE001 - the very exception is what is compared
+        return ("raises", type(exc).__name__, str(exc))
+    return ("ok", state(m))
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_compiled_message_builder_matches_the_interpreted_one(cls):
+    rng = random.Random(cls.id + 7)
+    specs = field_specs(cls)
+    for i in range(6):
+        kw = {}
+        for name, ftype, n in specs:
+            if rng.random() < 0.4:
+                continue  # omitted: default
+            if ftype == "char":
+                kw[name] = rng.choice(["abc", b"xy", "", "é"])
+            elif n:
+                k = n if rng.random() < 0.85 else rng.choice([n - 1, n + 1, 0])
+                kw[name] = [_value(rng, ftype, False) for _ in range(k)]
+                if ftype in _INT and kw[name] and rng.random() < 0.3:
+                    kw[name][0] = float(kw[name][0])  # converted with int()
+            else:
+                kw[name] = _value(rng, ftype, False)
+        if i == 5:
+            kw["no_such_field"] = 1
+        assert _outcome(Codec.message, cls.msgname, **kw) == _outcome(Codec._message_ref, cls.msgname, **kw)
+    assert _outcome(Codec.message, "NO_SUCH_MSG") == _outcome(Codec._message_ref, "NO_SUCH_MSG")
