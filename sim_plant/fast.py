@@ -1,11 +1,13 @@
-"""Float-unrolled plant step for one vehicle: the same model as `plant.sim_step`, ~15x faster.
+"""Float-unrolled plant step for one vehicle: the same model as `plant.sim_step`, ~100x faster.
 
 numpy's per-call overhead dominates on 3-vectors (STYLE.md), and the plant step runs every 1 ms
 tick of a lockstep SIL run, so this module does RK4 of eq:x..eq:Omega_real (with the added mass,
-eq:theta_e_sim, the exact motor lag, the ground), the IMU and the mocap models in plain Python
-floats. It is pure (state in, state out; randomness from the Generator passed in) and draws the
+eq:theta_e_sim, the exact motor lag; in `kernel`, compiled with numba when available), the
+ground, the IMU and the mocap models in plain Python floats. It is pure (state in, state out;
+randomness from the noise source passed in: a `sensors.NoiseStream` or a Generator) and draws the
 same random numbers in the same order as the readable path, so a test holds
-`fast_step == sim_step` to rounding (tests/sim_plant/test_fast.py).
+`fast_step == sim_step` to rounding (tests/sim_plant/test_fast.py). Samples leave as flat float
+tuples (`imu_sample` / `mocap_sample` turn them into the sensors' dataclasses).
 
 State layout: y = (x0, x1, x2, v0, v1, v2, R00, R01, R02, R10, R11, R12, R20, R21, R22, W0, W1, W2).
 """
@@ -359,8 +361,7 @@ def fast_step(
     else:
         F0 = Fh = F1 = _ZERO3
     # RK4 with the exact lag inside, re-orthonormalised (kernel.rk4_step, compiled if numba is there)
-    y, T1, f1 = _kernel.rk4_step(s.y, s.T, s.T_cmd, s.fM, P.rotors, th0, thh, th1, F0, Fh, F1, P.kp)
-    yn = list(y)
+    yn, T1, f1 = _kernel.rk4_step(s.y, s.T, s.T_cmd, s.fM, P.rotors, th0, thh, th1, F0, Fh, F1, P.kp)
     k = s.k + 1
     t = k * h
     # inertial acceleration now (for the accelerometer), eq:dx at the new state
@@ -371,7 +372,7 @@ def fast_step(
     if P.ground and not (yn[2] < P.z_ground or (yn[2] == P.z_ground and a[2] < 0.0)):
         yaw = math.atan2(yn[9], yn[6])
         cy, sy = math.cos(yaw), math.sin(yaw)
-        yn = [yn[0], yn[1], P.z_ground, 0.0, 0.0, 0.0, cy, -sy, 0.0, sy, cy, 0.0, -0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+        yn = (yn[0], yn[1], P.z_ground, 0.0, 0.0, 0.0, cy, -sy, 0.0, sy, cy, 0.0, -0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
         a = _ZERO3
         contact = True
     b_g, b_a, imu = s.b_g, s.b_a, None
@@ -381,7 +382,7 @@ def fast_step(
         m_next, queue, dropout, dropped, moc = _mocap(P, t, yn, s.m_next, s.m_queue, s.m_dropout, s.m_dropped, rng)
     else:  # nothing to capture or release this step
         m_next, queue, dropout, dropped, moc = s.m_next, s.m_queue, s.m_dropout, s.m_dropped, None
-    out = FastState(t, k, tuple(yn), T1, s.T_cmd, s.fM, b_g, b_a, a, contact, m_next, queue, dropout, dropped)
+    out = FastState(t, k, yn, T1, s.T_cmd, s.fM, b_g, b_a, a, contact, m_next, queue, dropout, dropped)
     return out, imu, moc
 
 

@@ -10,7 +10,13 @@ frames (both from seeded sensor models); `truth()` exists for logging and metric
 f, M with moment saturation) + `disturbances` + `sensors`. Its pure core is `sim_init` /
 `sim_step` over the frozen `SimState`; the class only holds the state, the RNG and the sample
 queues. By default it steps with `fast.fast_step`, the float-unrolled twin of `sim_step` (same
-random draws, equal to rounding; ~30 us instead of ~750 us per 1 kHz tick here).
+random draws, equal to rounding; ~5 us with the compiled `kernel` instead of ~750 us per 1 kHz
+tick here). All sensor noise comes from one `sensors.NoiseStream` over the seeded Generator
+(block-drawn; without mocap dropouts the very same numbers as direct draws).
+
+Besides the `Plant` protocol, `SimPlant` offers a float interface that the plant process uses
+when present (optional for other plants): `imu_entries()`, `mocap_entries()` (the samples as
+flat float tuples) and `truth_entries()` ((x, v, a, R, Omega) float tuples).
 
 A non-finite state after a step (an integration blow-up) raises `FloatingPointError` and restores
 the plant, its sample queues and its RNG to where `advance` started; a bad command raises
@@ -354,6 +360,8 @@ class Plant(Protocol):
     reset(seed) starts over at t = 0; apply(cmd) holds an actuator command until the next apply;
     advance(dt) moves time on by dt (s); imu() / mocap() return the samples produced since the
     previous call (oldest first); truth() is for logging only; t is the plant's time (s).
+    Optional (used by the plant process when all three exist, see `SimPlant`): imu_entries(),
+    mocap_entries(), truth_entries(), the same data as float tuples.
     """
 
     @property
@@ -418,12 +426,13 @@ class SimPlant:
             self._s = sim_apply(self.model, self._s, actuators)
             return
         m = self.model
-        if m.cfg.input_mode == "rotors":
+        if self._P.rotors:
             if not isinstance(actuators, rot.RotorCommand):
                 raise TypeError(
                     f"input_mode 'rotors' takes a RotorCommand, got {type(actuators).__name__}"
                 )
-            self._fs = self._fs._replace(T_cmd=_rotor_cmd_floats(actuators.u, self._P))
+            s = self._fs
+            self._fs = _fast.FastState(s.t, s.k, s.y, s.T, _rotor_cmd_floats(actuators.u, self._P), *s[5:])
             return
         if not isinstance(actuators, rot.WrenchCommand):
             raise TypeError(f"input_mode 'direct' takes a WrenchCommand, got {type(actuators).__name__}")
@@ -514,8 +523,14 @@ def _rotor_cmd_floats(u: Any, P: _fast.FastParams) -> tuple:
         u = u.tolist()
     elif not isinstance(u, (list, tuple)) or len(u) != 4:
         raise ValueError(f"rotor command must have shape (4,), got {u!r}")
-    out = []
     lo, hi = P.T_lo, P.T_hi
+    u0, u1, u2, u3 = u
+    if type(u0) is float and type(u1) is float and type(u2) is float and type(u3) is float and (
+            math.isfinite(u0 + u1 + u2 + u3)):  # the 1 kHz case: four finite floats
+        T0, T1, T2, T3 = u0 * hi, u1 * hi, u2 * hi, u3 * hi
+        return (lo if T0 < lo else (hi if T0 > hi else T0), lo if T1 < lo else (hi if T1 > hi else T1),
+                lo if T2 < lo else (hi if T2 > hi else T2), lo if T3 < lo else (hi if T3 > hi else T3))
+    out = []
     for v in u:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ValueError(f"actuator commands not finite: {u!r}")
