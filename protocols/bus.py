@@ -91,6 +91,8 @@ class Subscription:
         self._lock = threading.Lock()
         self._closed = False
         self._t_spin = 0.0
+        # transports with their own queue override `_pull` (zenoh); the in-process bus does not
+        self._pulls = type(self)._pull is not Subscription._pull
 
     # transports override: pull raw (key, frame, t_pub) tuples that arrived
     def _pull(self) -> Iterator[tuple[str, bytes, float]]:
@@ -125,11 +127,15 @@ class Subscription:
 
     def poll(self) -> Sample | None:
         """Next due sample, or None (never blocks)."""
-        self._service()
+        if self._pulls or self.link is not None:
+            self._service()
+        q = self._q
+        if not q:  # nothing queued (a frame arriving right now is for the next poll)
+            return None
         with self._lock:
-            if not self._q:
+            if not q:
                 return None
-            s = self._q.popleft()
+            s = q.popleft()
         self.delays.add(s.t_rx - s.t_pub)
         return s
 
