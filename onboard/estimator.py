@@ -43,8 +43,6 @@ import numpy as np
 from geol1.config import positive, require
 from geol1.frames import G
 from geol1.so3 import euler_zyx_to_R, exp, exp_fast, reorthonormalize_fast
-from geol1.so3 import exp_entries as _exp
-from geol1.so3 import matmul_entries as _matmul
 
 from .backend import ImuSample
 
@@ -231,22 +229,37 @@ def step(
 _Z3 = (0.0, 0.0, 0.0)
 
 
+def _params(g: EstimatorGains) -> tuple:
+    """The gains as the kernel's float tuple (k_acc, acc_gate, k_yaw, mocap_tilt, bias_max, k_I),
+    built once per gains object."""
+    P = g.__dict__.get("_kernel_params")
+    if P is None:
+        P = (float(g.k_acc), float(g.acc_gate), float(g.k_yaw), 1.0 if g.mocap_tilt else 0.0,
+             float(g.bias_max), float(g.k_I))
+        object.__setattr__(g, "_kernel_params", P)  # a cache on the frozen gains, not state
+    return P
+
+
+_I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
 def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: tuple | None = None,
               acc_trust: float = 1.0, t_mocap: float | None = None):
     """`step` on a `FastState`: t s, gyro rad/s and accel m/s^2 (3 floats each, body), R_mocap
     9 entries row-major or None. Returns (state, accepted, gap, w_acc, omega_mes (3 floats)).
 
     Same arithmetic as `step_reference` (Mahony eq. (32), the exact exponential, the mocap
-    latency compensation R_m G(t_m)^T G(t), the gyro-only history) to rounding."""
+    latency compensation R_m G(t_m)^T G(t), the gyro-only history) to rounding; the arithmetic
+    of one accepted sample is the plain-tuple kernel `_step_k` (numba-compiled when enabled)."""
     gx, gy, gz = gyro
     ax, ay, az = accel
     if not _isfinite(gx + gy + gz + ax + ay + az + t) or (
         R_mocap is not None and not _isfinite(sum(R_mocap))
     ):
         return x._replace(n_rejected=x.n_rejected + 1), False, False, 0.0, _Z3
-    R, (bx, by, bz), _, t_old, n_rej, G_now, hist_t, hist_G = x
+    R, b, _, t_old, n_rej, G_now, hist_t, hist_G = x
     if not _isfinite(t_old):  # first sample: set the time only
-        return (FastState(R, (bx, by, bz), (gx - bx, gy - by, gz - bz), t, n_rej, G_now, (t,), (G_now,)),
+        return (FastState(R, b, (gx - b[0], gy - b[1], gz - b[2]), t, n_rej, G_now, (t,), (G_now,)),
                 True, False, 0.0, _Z3)
     dt = t - t_old
     if dt <= 0.0:
@@ -254,27 +267,49 @@ def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: t
     gap = dt > g.dt_max
     if gap:
         dt = g.dt_max
+    P = _params(g)
+    if R_mocap is None or not P[2] > 0.0:
+        mode, Rm, G_then = 0, _I9, _I9
+    elif t_mocap is not None and t_mocap < t_old and hist_t:  # latency compensation (mocap_now)
+        i = _bisect(hist_t, t_mocap + 1e-9) - 1
+        mode, Rm, G_then = 2, R_mocap, hist_G[max(i, 0)]
+    else:
+        mode, Rm, G_then = 1, R_mocap, _I9
+    ok, Rn, bn, Gn, w_acc, w = _step_k(R, b, (gx, gy, gz), (ax, ay, az), dt, acc_trust, mode, Rm, G_then, G_now, P)
+    if not ok:  # a finite but absurd rate (|w dt|^2 overflows): rejected as non-finite
+        return x._replace(n_rejected=n_rej + 1), False, False, 0.0, _Z3
+    if len(hist_t) >= HIST:
+        hist_t, hist_G = hist_t[1 - HIST:], hist_G[1 - HIST:]
+    new = FastState(Rn, bn, (gx - bn[0], gy - bn[1], gz - bn[2]), t, n_rej, Gn, hist_t + (t,), hist_G + (Gn,))
+    return new, True, gap, w_acc, w
+
+
+def _step_k(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P):
+    """One accepted sample over plain tuples (numba can compile it): R 9 entries, b, gyro, accel
+    3 floats, dt s, mode 0 (no mocap) | 1 (mocap as it is) | 2 (mocap captured when the
+    gyro-only attitude was G_then), P = `_params(g)`. Returns (ok, R, b, G, w_acc, omega_mes)."""
+    k_acc, acc_gate, k, mocap_tilt, m, k_I = P
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    bx, by, bz = b
+    gx, gy, gz = gyro
+    ax, ay, az = accel
     wx = wy = wz = 0.0
     n = _sqrt(ax * ax + ay * ay + az * az)
     w_acc = 0.0
-    k_acc = g.k_acc
     if k_acc > 0.0 and n > 1e-6:
-        w_acc = k_acc * max(0.0, 1.0 - abs(n / G - 1.0) / g.acc_gate) * min(max(acc_trust, 0.0), 1.0)
+        w_acc = k_acc * max(0.0, 1.0 - abs(n / G - 1.0) / acc_gate) * min(max(acc_trust, 0.0), 1.0)
         if w_acc > 0.0:
             vx, vy, vz = -ax / n, -ay / n, -az / n  # measured R^T e3
             # v x v_hat, v_hat = R_est^T e3 = row 2
             wx += w_acc * (vy * r22 - vz * r21)
             wy += w_acc * (vz * r20 - vx * r22)
             wz += w_acc * (vx * r21 - vy * r20)
-    k = g.k_yaw
-    if R_mocap is not None and k > 0.0:
+    q00, q01, q02, q10, q11, q12, q20, q21, q22 = G_now
+    if mode > 0:
         m00, m01, m02, _, _, _, m20, m21, m22 = R_mocap
-        if t_mocap is not None and t_mocap < t_old and hist_t:
+        if mode == 2:
             # latency: rows 0 and 2 of R_m' = R_m G(t_m)^T G(t) (mocap_now)
-            i = _bisect(hist_t, t_mocap + 1e-9) - 1
-            p00, p01, p02, p10, p11, p12, p20, p21, p22 = hist_G[i if i >= 0 else 0]
-            q00, q01, q02, q10, q11, q12, q20, q21, q22 = G_now
+            p00, p01, p02, p10, p11, p12, p20, p21, p22 = G_then
             u0 = p00 * m00 + p01 * m01 + p02 * m02  # G_then row_0(R_m)^T
             u1 = p10 * m00 + p11 * m01 + p12 * m02
             u2 = p20 * m00 + p21 * m01 + p22 * m02
@@ -289,7 +324,7 @@ def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: t
         cx = k * (m01 * r02 - m02 * r01)
         cy = k * (m02 * r00 - m00 * r02)
         cz = k * (m00 * r01 - m01 * r00)
-        if not g.mocap_tilt:
+        if mocap_tilt == 0.0:
             d = cx * r20 + cy * r21 + cz * r22
             cx, cy, cz = d * r20, d * r21, d * r22
         else:  # e1 alone leaves the rotation about e1 unobserved: add e3 (R_mocap^T e3)
@@ -305,8 +340,8 @@ def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: t
     if th2 < 1e-8:
         A = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
         B = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
-    elif not th2 < 1e300:  # a finite but absurd rate (|w dt|^2 overflows): rejected as non-finite
-        return x._replace(n_rejected=n_rej + 1), False, False, 0.0, _Z3
+    elif not th2 < 1e300:
+        return False, R, b, G_now, 0.0, (0.0, 0.0, 0.0)
     else:
         th = _sqrt(th2)
         A = _sin(th) / th
@@ -342,17 +377,26 @@ def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: t
           0.5 * (a10 * s02 + a11 * s12 + a12 * s22),
           0.5 * (a20 * s00 + a21 * s01 + a22 * s02), 0.5 * (a20 * s01 + a21 * s11 + a22 * s12),
           0.5 * (a20 * s02 + a21 * s12 + a22 * s22))
-    m = g.bias_max
-    kd = g.k_I * dt
-    b0 = min(max(bx - kd * wx, -m), m)
-    b1 = min(max(by - kd * wy, -m), m)
-    b2 = min(max(bz - kd * wz, -m), m)
-    # gyro-only attitude G <- G exp((gyro - b_old) dt), for the mocap latency compensation
-    Gn = _matmul(G_now, _exp(float(gx - bx) * dt, float(gy - by) * dt, float(gz - bz) * dt))
-    if len(hist_t) >= HIST:
-        hist_t, hist_G = hist_t[1 - HIST:], hist_G[1 - HIST:]
-    new = FastState(Rn, (b0, b1, b2), (gx - b0, gy - b1, gz - b2), t, n_rej, Gn, hist_t + (t,), hist_G + (Gn,))
-    return new, True, gap, w_acc, (wx, wy, wz)
+    kd = k_I * dt
+    bn = (min(max(bx - kd * wx, -m), m), min(max(by - kd * wy, -m), m), min(max(bz - kd * wz, -m), m))
+    # gyro-only attitude G <- G exp((gyro - b_old) dt) (so3.exp_entries), for the latency compensation
+    ux, uy, uz = (gx - bx) * dt, (gy - by) * dt, (gz - bz) * dt
+    t2 = ux * ux + uy * uy + uz * uz
+    if t2 < 1e-8:
+        A = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        B = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        th = _sqrt(t2)
+        A = _sin(th) / th
+        B = (1.0 - _cos(th)) / t2
+    bxy, bxz, byz = B * ux * uy, B * ux * uz, B * uy * uz
+    f00, f01, f02 = 1.0 - B * (uy * uy + uz * uz), bxy - A * uz, bxz + A * uy
+    f10, f11, f12 = bxy + A * uz, 1.0 - B * (ux * ux + uz * uz), byz - A * ux
+    f20, f21, f22 = bxz - A * uy, byz + A * ux, 1.0 - B * (ux * ux + uy * uy)
+    Gn = (q00 * f00 + q01 * f10 + q02 * f20, q00 * f01 + q01 * f11 + q02 * f21, q00 * f02 + q01 * f12 + q02 * f22,
+          q10 * f00 + q11 * f10 + q12 * f20, q10 * f01 + q11 * f11 + q12 * f21, q10 * f02 + q11 * f12 + q12 * f22,
+          q20 * f00 + q21 * f10 + q22 * f20, q20 * f01 + q21 * f11 + q22 * f21, q20 * f02 + q21 * f12 + q22 * f22)
+    return True, Rn, bn, Gn, w_acc, (wx, wy, wz)
 
 
 def _with_history(core, s, sample, g, R_mocap, acc_trust, t_mocap):
@@ -410,12 +454,54 @@ def _step_ref(s, sample, g, R_mocap, acc_trust):
     return new, EstimatorTelemetry(accepted=True, gap=gap, w_acc=w_acc, omega_mes=omega_mes)
 
 
+# --- optional numba compilation of the kernel (the onboard's 1 kHz path) ----------------------
+
+_step_k_py = _step_k
+_jit_state: dict = {}
+
+
+def enable_jit() -> bool:
+    """Compile `_step_k` with numba (nopython, no fastmath: the same IEEE operations in the same
+    order, so results equal the Python kernel bit for bit; a test holds them equal) when numba is
+    installed and the environment does not set GEOL1_JIT=0. Idempotent; returns whether the
+    compiled kernel is in use. Compiled code is cached next to this file."""
+    global _step_k
+    if "on" in _jit_state:
+        return _jit_state["on"]
+    _jit_state["on"] = False
+    import os
+
+    if os.environ.get("GEOL1_JIT", "1") == "0":
+        return False
+    try:
+        import numba
+        from numba import types as nt
+    except ImportError:
+        return False
+    f8, U = nt.float64, nt.UniTuple
+    sig = (U(f8, 9), U(f8, 3), U(f8, 3), U(f8, 3), f8, f8, nt.int64, U(f8, 9), U(f8, 9), U(f8, 9), U(f8, 6))
+    kj = numba.njit(sig, cache=True)(_step_k_py)
+
+    def _step_k_jit(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P):
+        try:
+            return kj(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P)
+        except TypeError:  # an argument numba cannot take as it is: as float tuples
+            f = lambda a: tuple(float(v) for v in a)
+            return kj(f(R), f(b), f(gyro), f(accel), float(dt), float(acc_trust), int(mode), f(R_mocap),
+                      f(G_then), f(G_now), P)
+
+    _step_k = _step_k_jit
+    _jit_state["on"] = True
+    return True
+
+
 __all__ = [
     "EstimatorGains",
     "EstimatorState",
     "EstimatorTelemetry",
     "FastState",
     "correction",
+    "enable_jit",
     "from_fast",
     "init",
     "init_from_accel",

@@ -256,6 +256,9 @@ class OnboardCore:
         self.vehicle = vehicle
         self.truth_attitude = truth_attitude
         self.ctl = Controller(cfg.controller, getattr(cfg, cfg.controller), vehicle)
+        self.jit = est.enable_jit()  # numba-compiled float kernels when available (same results)
+        if self.ctl.compiled is not None:
+            self.jit = self.ctl._l1f.enable_jit() and self.jit
         self.x_est: est.FastState | None = None
         self.sm = sm.SmState()
         self.sp: Setpoint | None = None

@@ -20,8 +20,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-
 from geol1.onboard.attitude.l1 import L1Gains, L1State, lowpass_alpha
+
 from geol1.vehicle import Vehicle, mix_fast
 
 _isfinite = math.isfinite
@@ -426,3 +426,46 @@ def tick(x: tuple, R, Omega, R_d, Omega_d, dOmega_d, f: float, c: L1Compiled, ve
     if not ok or not _isfinite(f):
         return x, None, (0.0, 0.0, 0.0), False
     return xn, mix_fast(f, M[0], M[1], M[2], vehicle), M, True
+
+
+# --- optional numba compilation of the kernels (the onboard's 1 kHz path) ---------------------
+
+_core_k_py, _step_k_py = _core_k, _step_k
+_jit_state: dict = {}
+
+
+def enable_jit() -> bool:
+    """Compile `_core_k`/`_step_k` with numba (nopython, no fastmath: the same IEEE operations
+    in the same order, so results equal the Python kernels bit for bit; a test holds them equal)
+    when numba is installed and the environment does not set GEOL1_JIT=0. Idempotent; returns
+    whether the compiled kernels are in use. Compiled code is cached next to this file."""
+    global _core_k, _step_k
+    if "on" in _jit_state:
+        return _jit_state["on"]
+    _jit_state["on"] = False
+    import os
+
+    if os.environ.get("GEOL1_JIT", "1") == "0":
+        return False
+    try:
+        import numba
+        from numba import types as nt
+    except ImportError:
+        return False
+    f8, U = nt.float64, nt.UniTuple
+    K = nt.Tuple((U(f8, 9), U(f8, 9), U(f8, 9)) + (f8,) * 10)
+    sig = (U(f8, 18), U(f8, 9), U(f8, 3), U(f8, 9), U(f8, 3), U(f8, 3), K)
+    core = numba.njit(sig, cache=True)(_core_k_py)
+    _core_k = core  # the compiled _step_k calls the compiled _core_k
+    stepj = numba.njit(sig, cache=True)(_step_k_py)
+
+    def _step_k_jit(x, R, Omega, R_d, Omega_d, dOmega_d, K):
+        try:
+            return stepj(x, R, Omega, R_d, Omega_d, dOmega_d, K)
+        except TypeError:  # an argument numba cannot take as it is (e.g. a list): as float tuples
+            f = lambda a: tuple(float(v) for v in a)
+            return stepj(f(x), f(R), f(Omega), f(R_d), f(Omega_d), f(dOmega_d), K)
+
+    _step_k = _step_k_jit
+    _jit_state["on"] = True
+    return True

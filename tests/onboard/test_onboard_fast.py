@@ -216,3 +216,41 @@ def test_estimator_rejects_absurd_finite_rate():
         s2, tel = step(s, ImuSample(1e-3, np.array([1e200, 0.0, 0.0]), np.array([0.0, 0.0, -G])), g)
         assert not tel.accepted and s2.n_rejected == s.n_rejected + 1
         assert np.array_equal(s2.R_est, s.R_est)
+
+
+def test_jit_kernels_equal_python_kernels_bit_for_bit():
+    """With numba, the compiled kernels give exactly the Python kernels' floats (no fastmath)."""
+    from geol1.onboard.attitude import l1, l1_fast
+
+    if not (est.enable_jit() and l1_fast.enable_jit()):
+        pytest.skip("numba not available (or GEOL1_JIT=0): the Python kernels run")
+    g = est.EstimatorGains()
+    x_py = x_jit = est.to_fast(est.init(so3.exp(np.array([0.2, -0.1, 0.4]))))
+    for smp, Rm, trust, tm in _estimator_inputs(600, 11):
+        args = (smp.t, tuple(float(v) for v in smp.gyro), tuple(float(v) for v in smp.accel), g,
+                None if Rm is None else flat(Rm), trust, tm)
+        x_jit, *out_jit = est.step_fast(x_jit, *args)
+        jit_k, est._step_k = est._step_k, est._step_k_py
+        try:
+            x_py, *out_py = est.step_fast(x_py, *args)
+        finally:
+            est._step_k = jit_k
+        assert x_jit == x_py and out_jit == out_py
+    c = l1_fast.compile_gains(l1.L1Gains(theta_max=2.0), V.J, 1e-3)
+    rng = np.random.default_rng(2)
+    x = l1_fast.state_from(l1.init(so3.exp(np.array([0.1, 0.2, 0.3])), np.zeros(3)))
+    for _ in range(300):
+        R = so3.exp_entries(*rng.normal(0, 0.5, 3))
+        R_d = so3.exp_entries(*rng.normal(0, 0.5, 3))
+        args = (R, tuple(rng.normal(0, 1, 3)), R_d, tuple(rng.normal(0, 1, 3)), tuple(rng.normal(0, 1, 3)))
+        out_jit = l1_fast.step(x, *args, c)
+        core = l1_fast._core_k
+        l1_fast._core_k = l1_fast._core_k_py
+        try:
+            out_py = l1_fast._step_k_py(x, *args, c.K)
+        finally:
+            l1_fast._core_k = core
+        assert out_jit == out_py
+        x = out_jit[0]
+    # an argument numba cannot take falls back to the Python kernel (same result)
+    assert l1_fast.step(x, list(R), *args[1:], c)[0] == l1_fast.step(x, *args, c)[0]
