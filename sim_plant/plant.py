@@ -437,7 +437,7 @@ class SimPlant:
         if not isinstance(actuators, rot.WrenchCommand):
             raise TypeError(f"input_mode 'direct' takes a WrenchCommand, got {type(actuators).__name__}")
         f, M = rot.wrench_command(actuators, m.cfg.M_max)
-        self._fs = self._fs._replace(fM=(f, float(M[0]), float(M[1]), float(M[2])))
+        self._fs = self._fs._replace(fM=(float(f), float(M[0]), float(M[1]), float(M[2])))
 
     def advance(self, dt: float) -> None:
         """Advance by dt (s), a positive multiple of cfg.dt (ValueError otherwise)."""
