@@ -276,12 +276,7 @@ def decode(buf, n, mlen, seq, sysid, compid):
         t = unpack_from(buf, 10)
     else:
         t = unpack(bytes(buf[10:10 + mlen]) + ZPAD[:{csize} - mlen])
-    # pymavlink's own constructor (CPython 3.11 keeps its attributes inline: cheaper than a dict)
-    m = cls({', '.join(exprs)})
-    m._msgbuf = buf
-    m._payload = buf[6:n - 2]
-    m._crc = _crc
-    m._header = H({cls.id}, 0, 0, mlen, seq, sysid, compid)
+{_construct(cls, exprs)}
     return m
 """
     if "char" not in cls.fieldtypes:  # to_fields(decode(frame)) without the object (the logger's)
@@ -297,7 +292,7 @@ def fields(buf, n, mlen):
     return {{{items}}}
 """
     ns = {"crc16": _crc16, "extra": extra, "unpack_from": unpacker.unpack_from, "unpack": unpacker.unpack,
-          "ZPAD": bytes(csize), "H": _H, "cls": cls}
+          "ZPAD": bytes(csize), "H": _H, "cls": cls, "new": object.__new__}
     exec(compile(src, f"<geol1 fast decode {cls.msgname}>", "exec"), ns)
     _FIELDS[cls.id] = ns.get("fields")
     # pymavlink's generated pack(): wire order, arrays element by element, char arrays whole
@@ -318,6 +313,44 @@ def fields(buf, n, mlen):
     pns = {"pack": unpacker.pack}
     exec(compile(psrc, f"<geol1 fast payload {cls.msgname}>", "exec"), pns)
     return ns["decode"], pns["payload"]
+
+
+_PER_FRAME = {"_header": "H({id}, 0, 0, mlen, seq, sysid, compid)", "_payload": "buf[6:n - 2]",
+              "_msgbuf": "buf", "_crc": "_crc"}
+
+
+def _construct(cls: type, exprs: list[str]) -> str:
+    """Source making the decoded message `m` from the unpacked tuple `t`: pymavlink's constructor
+    then decode's attribute updates; or, when the constructor provably only stores its arguments
+    and constants, the same attribute assignments in the constructor's order on `object.__new__`
+    (half the cost: no wasted header, no two-level __init__). Attributes stay inline either way."""
+    zero = cls.unpacker.unpack(bytes(cls.unpacker.size))
+    probe_args = [object() for _ in cls.fieldnames]
+    ctor = (f"    m = cls({', '.join(exprs)})\n    m._msgbuf = buf\n    m._payload = buf[6:n - 2]\n"
+            f"    m._crc = _crc\n    m._header = H({cls.id}, 0, 0, mlen, seq, sysid, compid)")
+    try:
+        probe = cls(*probe_args)
+    except Exception:
+        return ctor
+    stored = all(getattr(probe, f, None) is a for f, a in zip(cls.fieldnames, probe_args))
+    proto = cls(*_zero_args(cls, zero))
+    lines = ["    m = new(cls)"]
+    for a in vars(proto):
+        if a in _PER_FRAME:
+            lines.append(f"    m.{a} = {_PER_FRAME[a].format(id=cls.id)}")
+        elif a in cls.fieldnames:
+            lines.append(f"    m.{a} = {exprs[cls.fieldnames.index(a)]}")
+        else:
+            v = getattr(proto, a)
+            if v is getattr(cls, "fieldnames"):
+                lines.append(f"    m.{a} = cls.fieldnames")
+            elif v is None or type(v) in (bool, int, str):
+                lines.append(f"    m.{a} = {v!r}")
+            else:
+                return ctor
+    ok = (stored and list(vars(probe)) == list(vars(proto)) and set(_PER_FRAME) <= set(vars(proto))
+          and "char" not in cls.fieldtypes)
+    return "\n".join(lines) if ok else ctor
 
 
 def _zero_args(cls: type, zero: tuple[Any, ...]) -> list[Any]:

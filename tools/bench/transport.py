@@ -23,8 +23,16 @@ How the target is met on a loaded 2-core VM (measured, FACTS.md has the earlier 
 `--no-pin`, `--no-rt`, `--receiver callback|spin`, `--lowlatency` measure the alternatives; the
 default run also reports an unpinned comparison (`zenoh_unpinned_*`, shorter).
 
-Codec: encode + decode of one HIL_SENSOR frame through `Codec` (pymavlink), mean us.
+Codec: encode + decode of one HIL_SENSOR frame through `Codec`, mean us.
 MCAP: `McapLogger.record` of bus frames (decode + JSON + chunked zstd write), messages per s.
+
+Per frame (`frame_*`, CPU us by `time.thread_time`, best of 5 repetitions of many frames; the
+lockstep SIL's hot path): `Codec.decode` (with value checks), `Codec.encode`, `Codec.pack`
+(message + encode), in-process publish + deliver + poll per subscriber, and `McapLogger.record`
+(incl. the foxglove poses) over the SIL's per-tick traffic mix. Each next to its pymavlink /
+object-path baseline measured in the same run (`*_baseline_us`, `*_speedup`): the codec with its
+compiled fast paths off (`Codec._fast = False`: pymavlink's decode and pack) and the logger on
+its object path (`McapLogger._fast = False`, that pymavlink codec). `--frames-only` runs just these.
 """
 
 from __future__ import annotations
@@ -59,6 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="let the scheduler place the two processes (usually on different cores)")
     parser.add_argument("--lowlatency", action="store_true",
                         help="zenoh lowlatency transport (no QoS lanes) instead of the default")
+    parser.add_argument("--frames-only", action="store_true",
+                        help="only the per-frame CPU figures (codec, in-process bus, logger); no Zenoh")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--expect", type=int, default=0, help=argparse.SUPPRESS)
@@ -258,6 +268,130 @@ def _mcap(n: int) -> dict:
     return {"mcap_msgs_per_s": round(n / dt), "mcap_messages": n, "mcap_bytes": size}
 
 
+# the lockstep SIL's traffic per 1 ms tick (circle-exp): name, publisher, every k ticks
+_SIL_MIX = (("HIL_SENSOR", "plant", 1), ("HIL_ACTUATOR_CONTROLS", "onboard", 1), ("ATT_POS_MOCAP", "plant", 4),
+            ("LOCAL_POSITION_NED", "plant", 4), ("HIL_STATE_QUATERNION", "plant", 4),
+            ("ATT_POS_MOCAP", "ground", 8), ("LOCAL_POSITION_NED", "ground", 8),
+            ("GEOL1_THRUST_SETPOINT", "ground", 8), ("POSITION_TARGET_LOCAL_NED", "ground", 8),
+            ("ATTITUDE_QUATERNION", "onboard", 10), ("GEOL1_L1_TELEMETRY", "onboard", 10))
+
+
+def _cpu_us(fn, n: int, reps: int = 5) -> float:
+    """Best-of-`reps` CPU time of `fn()` in us per call (`n` calls per repetition)."""
+    fn()
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.thread_time()
+        for _ in range(n):
+            fn()
+        best = min(best, time.thread_time() - t0)
+    return best / n * 1e6
+
+
+def _sil_frames(codec) -> list[tuple[str, bytes]]:
+    """One second of the SIL's traffic (1000 ticks) as (key, frame), realistic values."""
+    import math
+
+    out = []
+    for i in range(1000):
+        t = i * 1e-3
+        c, s_ = math.cos(t), math.sin(t)
+        q = [math.cos(0.1 * t), 0.0, 0.0, math.sin(0.1 * t)]
+        vals = {
+            "HIL_SENSOR": dict(time_usec=i * 1000, xacc=0.1 * s_, yacc=-0.2 * c, zacc=-9.81, xgyro=0.01 * c,
+                               ygyro=-0.02, zgyro=0.03 * s_, fields_updated=0x3F),
+            "HIL_ACTUATOR_CONTROLS": dict(time_usec=i * 1000, controls=[0.4 + 0.01 * s_] * 4 + [0.0] * 12, mode=129),
+            "ATT_POS_MOCAP": dict(time_usec=i * 1000, q=q, x=c, y=s_ - 1.0, z=-1.5),
+            "LOCAL_POSITION_NED": dict(time_boot_ms=i, x=c, y=s_ - 1.0, z=-1.5, vx=-s_, vy=c, vz=0.01),
+            "HIL_STATE_QUATERNION": dict(time_usec=i * 1000, attitude_quaternion=q, rollspeed=0.01,
+                                         pitchspeed=-0.02, yawspeed=0.1, xacc=12, yacc=-3, zacc=-1000),
+            "GEOL1_THRUST_SETPOINT": dict(time_usec=i * 1000, seq=i // 8, F=[0.1 * c, 0.1 * s_, -11.1], psi=0.0,
+                                          Omega_d=[0.0, 0.0, 0.1], dOmega_d=[0.0, 0.0, 0.0], q_d=q),
+            "POSITION_TARGET_LOCAL_NED": dict(time_boot_ms=i, x=c, y=s_ - 1.0, z=-1.5, vx=-s_, vy=c, afx=-c, afy=-s_),
+            "ATTITUDE_QUATERNION": dict(time_boot_ms=i, q1=q[0], q2=q[1], q3=q[2], q4=q[3], rollspeed=0.01),
+            "GEOL1_L1_TELEMETRY": dict(time_usec=i * 1000, theta_hat=[0.01, 0.02, -0.03], theta_f=[0.01, 0.02, -0.03],
+                                       Psi=1e-4, e_R=[1e-3, -2e-3, 3e-4], q_hat=q, q_d=q, M=[0.01, 0.0, -0.02], f=11.1),
+        }
+        for name, proc, k in _SIL_MIX:
+            if i % k == 0:
+                out.append((f"geol1/bench/{proc}/{name}", codec.pack(name, **vals[name])))
+    return out
+
+
+def _per_frame() -> dict:
+    """CPU us per frame of the lockstep hot path, fast paths vs the pymavlink baseline."""
+    from geol1.protocols.bus import InProcNetwork
+    from geol1.protocols.codec import Codec
+    from geol1.protocols.mcap_log import McapLogger
+
+    fast, ref = Codec(), Codec()
+    ref._fast = False
+    frames = _sil_frames(fast)
+    ticks = 1000
+    res: dict = {"frame_mix": f"{len(frames)} frames per 1000 SIL ticks ({len(frames) / ticks:.2f} per tick)"}
+    msgs = [fast.decode(f) for _, f in frames]
+    named = [(m.msgname, {f: getattr(m, f) for f in m.fieldnames}) for m in msgs]
+
+    def cycle(seq):
+        while True:
+            yield from seq
+
+    n = len(frames)
+    cases = {
+        "decode": lambda c: (lambda it=cycle([f for _, f in frames]): c.decode(next(it))),
+        "encode": lambda c: (lambda it=cycle(msgs): c.encode(next(it))),
+        # the baseline builds with the interpreted `Codec._message_ref` (what `message` was)
+        "pack": lambda c: (lambda it=cycle(named): (lambda nv: c.encode(
+            (Codec._message_ref if c is ref else c.message)(nv[0], **nv[1])))(next(it))),
+    }
+    for label, make in cases.items():
+        t_fast, t_ref = _cpu_us(make(fast), 4 * n), _cpu_us(make(ref), 4 * n)
+        res[f"frame_{label}_us"] = round(t_fast, 2)
+        res[f"frame_{label}_baseline_us"] = round(t_ref, 2)
+        res[f"frame_{label}_speedup"] = round(t_ref / t_fast, 2)
+
+    # in-process bus: one publisher, 4 buses with the SIL's kind of subscriptions, 1 receiving
+    net = InProcNetwork()
+    pub = net.bus("bench", "plant")
+    for proc in ("onboard", "ground", "logger", "gcs"):
+        b = net.bus("bench", proc)
+        for name in ("HEARTBEAT", "COMMAND_LONG", "STATUSTEXT", "GEOL1_THRUST_SETPOINT"):
+            b.subscribe(f"geol1/bench/*/{name}")
+    rx = net.bus("bench", "onboard").subscribe("geol1/bench/plant/HIL_SENSOR", latest=False)
+    key, f0 = frames[0]
+
+    def pub_poll():
+        pub.publish(key, f0)
+        rx.poll()
+
+    res["frame_inproc_publish_deliver_poll_us"] = round(_cpu_us(pub_poll, 20_000), 2)
+
+    # the logger over the SIL mix (incl. foxglove poses), fast vs object path + pymavlink codec
+    def log_cost(fast_path: bool) -> float:
+        with tempfile.TemporaryDirectory() as d:
+            log = McapLogger(Path(d) / "bench.mcap", timer=False)
+            log._fast = fast_path
+            log._codec._fast = fast_path
+            i = [0]
+
+            def rec():
+                k, f = frames[i[0] % n]
+                i[0] += 1
+                log.record(k, f, 1_000_000 * i[0], 1_000_000 * i[0])
+
+            t = _cpu_us(rec, 2 * n, reps=3)
+            log.close()
+            return t
+
+    t_fast, t_ref = log_cost(True), log_cost(False)
+    res["frame_mcap_record_us"] = round(t_fast, 2)
+    res["frame_mcap_record_baseline_us"] = round(t_ref, 2)
+    res["frame_mcap_record_speedup"] = round(t_ref / t_fast, 2)
+    res["tick_mcap_record_us"] = round(t_fast * n / ticks, 1)
+    res["frame_targets"] = "decode<=4 encode<=4 inproc<=5/subscriber mcap_record<=20 us"
+    return res
+
+
 _ALL_CPUS = os.sched_getaffinity(0)
 
 
@@ -267,20 +401,28 @@ def run(args: argparse.Namespace) -> int:
     from geol1.protocols.rt import policy
 
     res: dict = {"machine_load_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count()}
+    if args.frames_only:
+        res.update(_per_frame())
+        for k, v in res.items():
+            print(f"{k:>36}: {v}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+        return 0
     res.update(_zenoh(args))
     # the CPU-bound parts run in the pinned SCHED_FIFO state the latency run left (other helpers'
     # processes then cannot take the CPU mid-measurement: these numbers are the code's cost)
     res["codec_mcap_scheduling"] = policy()
     res.update(_codec())
     res.update(_mcap(args.mcap_messages))
+    res.update(_per_frame())
     if args.compare and args.pin:
         other = argparse.Namespace(**{**vars(args), "pin": False, "seconds": min(args.seconds, 3.0)})
         res.update({k.replace("zenoh_", "zenoh_unpinned_"): v for k, v in _zenoh(other).items()
                     if k in ("zenoh_p50_us", "zenoh_p99_us", "zenoh_max_us", "zenoh_lost")})
     for k, v in res.items():
-        print(f"{k:>24}: {v}")
+        print(f"{k:>36}: {v}")
     goal = res["zenoh_p50_us"] <= 150 and res["zenoh_p99_us"] <= 1000 and res["zenoh_lost"] == 0
-    print(f"{'targets':>24}: p50<=150us p99<=1000us lost=0 -> {'met' if goal else 'NOT met'}")
+    print(f"{'targets':>36}: p50<=150us p99<=1000us lost=0 -> {'met' if goal else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     return 0
