@@ -9,10 +9,12 @@
   between (h must divide dt_ctrl).
 
 Two modes:
-* `run_attitude`: attitude only; R_d(t) given (constant or a callable); batched over a leading
-  dimension N (the 4,107-run sweep); the plant's rotational dynamics are eq:R_real,
+* `run_attitude`: attitude only; R_d(t) given (constant or a callable); batched over leading
+  dimensions (the 4,107-run sweep); the plant's rotational dynamics are eq:R_real,
   eq:Omega_real (J_true, theta_e of sim_plant.dynamics) — `attitude_derivative`, tested equal to
-  the full `sim_plant.dynamics.derivative`.
+  the full `sim_plant.dynamics.derivative`. `plant` is one PlantParams for every element, or a
+  `PlantBatch` of k plants along the first batch axis (the sweep's three added masses in one
+  state; tested equal to one run per plant).
 * `run_full`: trajectory -> ground.position law -> thrust vector F -> geol1.desired (R_d, Omega_d,
   dOmega_d) -> attitude law -> plant (full SE(3) dynamics). Scalar.
 

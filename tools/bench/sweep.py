@@ -1,8 +1,8 @@
 """`geol1 bench sweep [--json FILE] [--quick] [--sample K] [--seed N] [--workers W]`.
 
 Times the Euler-vs-geometric sweep (fig:evsg1; 2 x 4,107 runs of 3 s) as `geol1 reproduce sweep`
-runs it (batched (N, 3, 3) arrays through `tools.simulate.run_attitude`, one job per controller
-and m_a, spread over worker processes), then, in the same process, runs K grid points per
+runs it (batched arrays through `tools.simulate.run_attitude`: per controller every m_a in one
+state via `simulate.PlantBatch`, the grid's rows split into one chunk per worker process), then, in the same process, runs K grid points per
 controller one at a time through the same code with unbatched (3, 3) inputs — "the scalar code
 in a loop" — and extrapolates that loop to the whole grid. The speed-up is extrapolated loop time
 / batched wall time. The same K points double as a differential check: batched Psi(3 s) must
