@@ -320,4 +320,6 @@ def e_Omega_entries(R: tuple, Omega, R_d: tuple, Omega_d) -> tuple:
 
 def Psi_entries(R: tuple, R_d: tuple) -> float:
     """`Psi(R, R_d)` = (3 - tr(R_d^T R)) / 2 (eq:att_config_error) from 9-entry rotations."""
-    return 0.5 * (3.0 - sum([a * b for a, b in zip(R_d, R)]))
+    p0, p1, p2, p3, p4, p5, p6, p7, p8 = (a * b for a, b in zip(R_d, R))
+    # numpy's pairwise order for 9 terms (8 partial sums, then the ninth): bit-equal to `Psi`
+    return 0.5 * (3.0 - ((((p0 + p1) + (p2 + p3)) + ((p4 + p5) + (p6 + p7))) + p8))

@@ -40,7 +40,7 @@ def test_so3_entry_twins_equal_numpy(a, b, w, wd, scale):
     np.testing.assert_allclose(so3.e_R_entries(flat(R), flat(R_d)), so3.e_R(R, R_d), atol=1e-14)
     np.testing.assert_allclose(so3.e_Omega_entries(flat(R), tuple(w), flat(R_d), tuple(wd)),
                                so3.e_Omega(R, Om, R_d, Omd), atol=1e-13)
-    assert so3.Psi_entries(flat(R), flat(R_d)) == pytest.approx(float(so3.Psi(R, R_d)), abs=1e-14)
+    assert so3.Psi_entries(flat(R), flat(R_d)) == float(so3.Psi(R, R_d))  # same summation order
 
 
 @settings(max_examples=200, deadline=None)
