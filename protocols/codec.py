@@ -434,13 +434,14 @@ def frame_fields(frame: Any) -> tuple[str, dict[str, Any], int, int] | None:
 def _encode_fast(msg: Any, seq: int, sysid: int, compid: int) -> bytes:
     """pymavlink's `msg.pack(mav)` for an unsigned MAVLink 2 frame, incl. its side effects on
     `msg` (`_payload`, `_header`, `_msgbuf`, `_crc`)."""
-    payload = _fast(msg.id)[1](msg)
+    cls = type(msg)  # not msg.id: a field of that name shadows it (HIL_SENSOR.id)
+    payload = _fast(cls.id)[1](msg)
     # MAVLink 2 trailing-zero truncation, as pymavlink's loop: strip zeros but keep one byte
     payload = payload.rstrip(b"\x00") or payload[:1]
     plen = len(payload)
-    mid = msg.id
+    mid = cls.id
     body = _HDR.pack(253, plen, 0, 0, seq, sysid, compid, mid & 0xFFFF, mid >> 16) + payload
-    crc = _crc16(_EXTRA[msg.crc_extra], _crc16(body[1:]))
+    crc = _crc16(_EXTRA[cls.crc_extra], _crc16(body[1:]))
     frame = body + crc.to_bytes(2, "little")
     msg._payload = payload
     msg._header = _H(mid, 0, 0, plen, seq, sysid, compid)
@@ -536,9 +537,9 @@ class Codec:
     def encode(self, msg: Any) -> bytes:
         """Pack one message into a MAVLink 2 frame (signed if it is in `signed_msgs`)."""
         with self._lock:
-            sign = self.signing and msg.id in self._signed_ids
+            sign = self.signing and msg.id in self._signed_ids  # pymavlink's own test (msg.id)
             self._mav.signing.sign_outgoing = sign
-            if not sign and self._fast and type(msg) is MSG_IDS.get(msg.id):
+            if not sign and self._fast and MSG_IDS.get(type(msg).id) is type(msg):
                 mav = self._mav
                 frame = _encode_fast(msg, mav.seq, mav.srcSystem, mav.srcComponent)
             else:
