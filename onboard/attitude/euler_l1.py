@@ -70,11 +70,11 @@ from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
-
-from geol1.config import require
 from geol1.onboard.attitude.l1 import L1Gains, _solve3, lowpass_step, proj_ball, proj_gamma
 from geol1.onboard.attitude.pd import T, mv
 from geol1.onboard.attitude.types import AttitudeMeas, AttitudeRef, sanitize
+
+from geol1.config import require
 from geol1.so3 import Psi, R_to_euler_zyx, e_Omega, e_R, euler_zyx_to_R, exp, hat
 
 KINEMATICS = ("exact", "small_angle")
@@ -136,7 +136,8 @@ class EulerL1Telemetry:
     e_eta_tilde (rad), theta_hat = sigma_hat, theta_f = sigma_f (N m), valid.
 
     Every field but e_eta_tilde, theta_hat, theta_f and valid is computed on first access (a 1 kHz
-    loop that logs at 100 Hz reads it one tick in ten; `# not in paper`, pure speed).
+    loop that logs at 100 Hz reads it one tick in ten; pure speed). The state, measurement and
+    setpoint arrays are held, not copied: mutate none of them in place before reading a field.
     """
 
     def __init__(self, s, meas: AttitudeMeas, ref: AttitudeRef, e_eta_tilde, M, J, ok):
@@ -281,7 +282,7 @@ def init(R_hat: np.ndarray, Omega_hat: np.ndarray | None = None,
 def _check_state(s, g: L1Gains) -> None:
     want = EulerL1SO3State if getattr(g, "reference", "so3") == "so3" else EulerL1State
     if not isinstance(s, want):
-        raise ValueError(f"reference={getattr(g, 'reference', 'so3')!r} needs a {want.__name__}, "
+        raise TypeError(f"reference={getattr(g, 'reference', 'so3')!r} needs a {want.__name__}, "
                          f"got {type(s).__name__} (build it with euler_l1.init(R_hat, g=gains))")
 
 

@@ -6,13 +6,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 import pytest
-
-from geol1.config import ConfigError
 from geol1.onboard.attitude import euler_l1, l1
 from geol1.onboard.attitude.pd import mv
 from geol1.onboard.attitude.types import AttitudeMeas, AttitudeRef
+
+from geol1.config import ConfigError
 from geol1.so3 import R_to_euler_zyx, euler_zyx_to_R, exp, hat
 from geol1.vehicle import Vehicle
 
@@ -115,7 +114,7 @@ def test_bad_reference_and_mismatched_state_are_refused():
         euler_l1.EulerL1Gains(reference="quaternion")
     s_e = euler_l1.init(np.eye(3), g=euler_l1.EulerL1Gains(reference="euler"))
     meas, ref = AttitudeMeas(np.eye(3), np.zeros(3)), AttitudeRef.hold(np.eye(3))
-    with pytest.raises(ValueError, match="EulerL1SO3State"):
+    with pytest.raises(TypeError, match="EulerL1SO3State"):
         euler_l1.step(s_e, meas, ref, euler_l1.EulerL1Gains(), J, 1e-3)
 
 

@@ -8,12 +8,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from geol1.tools.reproduce import claims as cl
 from geol1.tools.reproduce.config import load_case, with_duration
 from geol1.tools.reproduce.report import write_metrics, write_report
-from geol1.tools.reproduce.runs import (run_step, run_sweep, sweep_gains, sweep_grid_runs, sweep_job,
-                                        sweep_jobs, sweep_point)
+from geol1.tools.reproduce.runs import (
+    run_step,
+    run_sweep,
+    sweep_gains,
+    sweep_grid_runs,
+    sweep_job,
+    sweep_jobs,
+    sweep_point,
+)
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +71,9 @@ def test_all_m_a_in_one_job_equals_one_job_per_m_a(sweep_case):
 def _euler_runs(case, pairs, m_a, T=3.0, log_dt=0.002):
     """Attitude runs of the sweep's Euler L1 (its gains and reference model) at (phi(0), phi_hat(0)) pairs."""
     from geol1.onboard.attitude import euler_l1
-    from geol1.so3 import euler_zyx_to_R
     from geol1.tools import simulate
+
+    from geol1.so3 import euler_zyx_to_R
 
     ph, phh = (np.deg2rad([p[i] for p in pairs]) for i in (0, 1))
     z = np.zeros(len(pairs))

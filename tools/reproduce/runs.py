@@ -243,7 +243,6 @@ def sweep_job(job: tuple[Case, str, Any, np.ndarray, np.ndarray, float]) -> np.n
     from geol1.tools import simulate
 
     case, key, m_a, roll_true, roll_ref, T = job
-    s = case.settings
     law = SWEEP_LAWS[key]
     many = np.ndim(m_a) > 0
     m_as = [float(v) for v in np.atleast_1d(m_a)]
