@@ -16,6 +16,10 @@ plus POSITION_TARGET_LOCAL_NED (x_d, v_d, a_d) and LOCAL_POSITION_NED (the filte
 for logs and dashboards. Onboard-bound frames carry consecutive MAVLink sequence numbers of
 their own codec (see onboard.node.ArrivalTracker). If the onboard's liveliness token disappears
 the ground stops sending setpoints, reports it (STATUSTEXT + event) and resumes when it is back.
+
+Cost: the tick runs on the float twins (ground.position_fast.step, velocity_filter's
+filter_step_fast / filter_predict_fast, the trajectories' ref_entries), each tested equal to its
+readable function; ~40 us per 125 Hz tick here instead of ~300 us.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ with a_i = g e3 - (f_i/m) R_i e3 + F_i/m (eq:dx). The same source runs compiled 
 and interpreted (`rk4_step_py`); tests hold both equal to each other and, through
 `fast.fast_step`, to the readable `plant.sim_step`. Compiled: ~1 us per step here instead of
 ~10 us interpreted (`# not in paper`: an implementation choice; numba's cache keeps the compile
-(~2 s) to the first run).
+(~2 s) to the first run; `SimPlant` loads it at construction, outside any timed loop). Set
+GEOL1_NO_NUMBA=1 to run the interpreted twin (same results to rounding).
 
 Parameters `p` (`params`): h, m, g, J (9), J^-1 (9), m_a g r_a (3), mixer A (16), the lag
 factors at 0, h/2, h (3): 43 floats. y: 18 floats (x, v, R row-major, Omega); T, T_cmd: 4 rotor

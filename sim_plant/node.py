@@ -23,6 +23,10 @@ counts deadline misses and jitter.
 Messages carry the plant's sim time as publish time (attachment), so a receiver knows the tick
 of every frame. Frames and units: NED/FRD (MAVLink's), SI; HIL_ACTUATOR_CONTROLS controls[0..3]
 are rotor thrust fractions of T_max (geol1.vehicle.thrust_to_command).
+
+Cost: the per-tick path builds no numpy arrays: it reads the samples and the truth through the
+plant's float interface (`imu_entries`, `mocap_entries`, `truth_entries`) when the plant has
+one (SimPlant), else through the `Plant` protocol; both give the same frames (a test).
 """
 
 from __future__ import annotations
