@@ -121,8 +121,8 @@ class Controller:
     """The selected attitude law in its discrete form, behind one call (state kept here).
 
     Uses the float-unrolled ticks where the attitude package has them (`l1_fast` for L1's
-    implicit scheme, `pd.step_fast`), which equal the readable `step`s (their tests); the readable
-    form otherwise (PID, other L1 schemes). Telemetry (the paper's signals) is computed from the
+    implicit scheme, `pd.step_fast`, `pid_fast`), which equal the readable `step`s (their tests);
+    the readable form otherwise (other L1 schemes). Telemetry (the paper's signals) is computed from the
     law's state only when asked for (telemetry ticks).
 
     `step(R, Omega, R_d, Omega_d, dOmega_d) -> M`: M (N m, body) for one tick of DT as 3 floats
@@ -141,7 +141,7 @@ class Controller:
         self.J9 = tuple(float(a) for a in self.J.reshape(-1))
         self.state: Any = None
         self._l1, self._l1f, self._pd = l1, l1_fast, pd
-        self.fast = (name == "l1" and self.gains.scheme == "implicit") or name == "pd"
+        self.fast = (name == "l1" and self.gains.scheme == "implicit") or name in ("pd", "pid")
         self.compiled = l1_fast.compile_gains(self.gains, self.J, DT) if name == "l1" and self.fast else None
         self._AttitudeMeas = l1.AttitudeMeas
         self._AttitudeRef = l1.AttitudeRef
@@ -150,6 +150,14 @@ class Controller:
 
             def fast_step(R, Omega, R_d, Omega_d, dOmega_d):
                 self.state, M, ok = step(self.state, R, Omega, R_d, Omega_d, dOmega_d, c)
+                return M if ok else _NAN3
+        elif self.fast and name == "pid":
+            from geol1.onboard.attitude import pid_fast
+
+            g, J9, step = self.gains, self.J9, pid_fast.step
+
+            def fast_step(R, Omega, R_d, Omega_d, dOmega_d):
+                self.state, M, ok = step(self.state, R, Omega, R_d, Omega_d, dOmega_d, g, J9, DT)
                 return M if ok else _NAN3
         elif self.fast:
             k_R, k_Om, J9, step = self.gains.k_R, self.gains.k_Omega, self.J9, pd.step_fast
@@ -166,6 +174,8 @@ class Controller:
         if self.name == "l1":
             s = self._l1.init(np.array(R, dtype=float).reshape(3, 3), np.array(Omega, dtype=float))
             self.state = self._l1f.state_from(s) if self.fast else s
+        elif self.name == "pid" and self.fast:
+            self.state = (0.0, 0.0, 0.0)  # e_I (pid.init)
         else:
             self.state = self.mod.init()
 

@@ -145,6 +145,8 @@ def _fly_core(controller, readable, n=400):
     core = OnboardCore(OnboardConfig(controller=controller), V)
     if readable:  # the readable law behind the same call (the fast path's reference)
         core.ctl.fast = False
+        if controller == "pid":
+            core.ctl.state = None
         if controller == "l1":
             core.ctl.gains = type(core.ctl.gains)(**{**core.ctl.gains.__dict__, "scheme": "implicit"})
         core.ctl.step = core.ctl._readable_step
@@ -162,7 +164,7 @@ def _fly_core(controller, readable, n=400):
     return core, outs
 
 
-@pytest.mark.parametrize("controller", ["l1", "pd"])
+@pytest.mark.parametrize("controller", ["l1", "pd", "pid"])
 def test_core_fast_law_equals_readable_law(controller):
     _, fast = _fly_core(controller, False)
     _, ref = _fly_core(controller, True)
