@@ -480,7 +480,10 @@ def enable_jit() -> bool:
         return False
     f8, U = nt.float64, nt.UniTuple
     sig = (U(f8, 9), U(f8, 3), U(f8, 3), U(f8, 3), f8, f8, nt.int64, U(f8, 9), U(f8, 9), U(f8, 9), U(f8, 6))
-    kj = numba.njit(sig, cache=True)(_step_k_py)
+    try:
+        kj = numba.njit(sig, cache=True)(_step_k_py)
+    except Exception:  # noqa: BLE001 -- e.g. no writable cache location: the Python kernel
+        return False
 
     def _step_k_jit(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P):
         try:

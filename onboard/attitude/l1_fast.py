@@ -455,9 +455,13 @@ def enable_jit() -> bool:
     f8, U = nt.float64, nt.UniTuple
     K = nt.Tuple((U(f8, 9), U(f8, 9), U(f8, 9)) + (f8,) * 10)
     sig = (U(f8, 18), U(f8, 9), U(f8, 3), U(f8, 9), U(f8, 3), U(f8, 3), K)
-    core = numba.njit(sig, cache=True)(_core_k_py)
-    _core_k = core  # the compiled _step_k calls the compiled _core_k
-    stepj = numba.njit(sig, cache=True)(_step_k_py)
+    try:
+        core = numba.njit(sig, cache=True)(_core_k_py)
+        _core_k = core  # the compiled _step_k calls the compiled _core_k
+        stepj = numba.njit(sig, cache=True)(_step_k_py)
+    except Exception:  # noqa: BLE001 -- e.g. no writable cache location: the Python kernels
+        _core_k = _core_k_py
+        return False
 
     def _step_k_jit(x, R, Omega, R_d, Omega_d, dOmega_d, K):
         try:
