@@ -124,16 +124,20 @@ class _MessageAdder:
         if not self.ok:
             self.w.add_message(channel_id=cid, log_time=log_ns, publish_time=pub_ns, data=data, sequence=seq)
             return
-        st = self.stats
-        st.message_start_time = log_ns if st.message_count == 0 else min(log_ns, st.message_start_time)
-        st.message_end_time = max(log_ns, st.message_end_time)
+        st = self.stats  # the min/max updates of Writer.add_message and ChunkBuilder.add_message
+        if st.message_count == 0 or log_ns < st.message_start_time:
+            st.message_start_time = log_ns
+        if log_ns > st.message_end_time:
+            st.message_end_time = log_ns
         st.channel_message_counts[cid] += 1
         st.message_count += 1
         cb = self.chunk
-        cb.message_start_time = log_ns if cb.num_messages == 0 else min(cb.message_start_time, log_ns)
-        cb.message_end_time = max(cb.message_end_time, log_ns)
+        if cb.num_messages == 0 or log_ns < cb.message_start_time:
+            cb.message_start_time = log_ns
+        if log_ns > cb.message_end_time:
+            cb.message_end_time = log_ns
         mi = cb.message_indices.get(cid)
-        if not mi:
+        if mi is None:
             mi = cb.message_indices[cid] = self.MessageIndex(channel_id=cid, records=[])
         out = cb.record_writer._buffer
         mi.records.append((log_ns, out.tell()))
