@@ -140,15 +140,16 @@ def mix_fast(
     f: float, M1: float, M2: float, M3: float, vehicle: Vehicle
 ) -> tuple[float, float, float, float]:
     """Float-unrolled `mix` for the 1 kHz path (same saturation logic, no numpy calls)."""
-    Ai = vehicle._A_inv_rows  # type: ignore[attr-defined]
+    a0, a1, a2, a3 = vehicle._A_inv_rows  # type: ignore[attr-defined]
     lo, hi = vehicle.T_min, vehicle.T_max
     c = 0.25 * f
-    # roll/pitch and yaw differential parts: columns 1..3 of A^-1
-    r = [a[1] * M1 + a[2] * M2 for a in Ai]
-    y = [a[3] * M3 for a in Ai]
-    exact = [c + r[i] + y[i] for i in range(4)]
-    if min(exact) >= lo and max(exact) <= hi:
-        return exact[0], exact[1], exact[2], exact[3]
+    # roll/pitch and yaw differential parts: columns 1..3 of A^-1 (unrolled: the common case)
+    r0, r1, r2, r3 = a0[1] * M1 + a0[2] * M2, a1[1] * M1 + a1[2] * M2, a2[1] * M1 + a2[2] * M2, a3[1] * M1 + a3[2] * M2
+    y0, y1, y2, y3 = a0[3] * M3, a1[3] * M3, a2[3] * M3, a3[3] * M3
+    e0, e1, e2, e3 = c + r0 + y0, c + r1 + y1, c + r2 + y2, c + r3 + y3
+    if lo <= e0 <= hi and lo <= e1 <= hi and lo <= e2 <= hi and lo <= e3 <= hi:
+        return e0, e1, e2, e3
+    r, y = [r0, r1, r2, r3], [y0, y1, y2, y3]
     rmin, rmax = min(r), max(r)
     span = rmax - rmin
     if span > hi - lo:  # (3) roll/pitch alone does not fit: scale it

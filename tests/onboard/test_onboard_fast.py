@@ -256,3 +256,38 @@ def test_jit_kernels_equal_python_kernels_bit_for_bit():
         x = out_jit[0]
     # an argument numba cannot take falls back to the Python kernel (same result)
     assert l1_fast.step(x, list(R), *args[1:], c)[0] == l1_fast.step(x, *args, c)[0]
+
+
+def _mix_lists(f, M1, M2, M3, vehicle):
+    """The list form of geol1.vehicle.mix_fast before its common case was unrolled (reference)."""
+    Ai = vehicle.A_inv
+    lo, hi = vehicle.T_min, vehicle.T_max
+    c = 0.25 * f
+    r = [float(Ai[i, 1]) * M1 + float(Ai[i, 2]) * M2 for i in range(4)]
+    y = [float(Ai[i, 3]) * M3 for i in range(4)]
+    exact = [c + r[i] + y[i] for i in range(4)]
+    if min(exact) >= lo and max(exact) <= hi:
+        return tuple(exact)
+    rmin, rmax = min(r), max(r)
+    if rmax - rmin > hi - lo:
+        k = (hi - lo) / (rmax - rmin)
+        r = [ri * k for ri in r]
+        rmin, rmax = rmin * k, rmax * k
+    c = min(max(c, lo - rmin), hi - rmax)
+    lam = 1.0
+    for i in range(4):
+        base = c + r[i]
+        if y[i] > 0.0 and base + y[i] > hi:
+            lam = min(lam, (hi - base) / y[i])
+        elif y[i] < 0.0 and base + y[i] < lo:
+            lam = min(lam, (lo - base) / y[i])
+    lam = max(lam, 0.0)
+    return tuple(min(max(c + r[i] + lam * y[i], lo), hi) for i in range(4))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.floats(-5.0, 60.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-0.5, 0.5))
+def test_mix_fast_equals_list_form_bit_for_bit(f, M1, M2, M3):
+    from geol1.vehicle import mix_fast
+
+    assert mix_fast(f, M1, M2, M3, V) == _mix_lists(f, M1, M2, M3, V)
