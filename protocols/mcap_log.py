@@ -80,6 +80,61 @@ def foxglove_schema(name: str) -> tuple[str, str, bytes]:
     return s.name, s.encoding, bytes(s.data)
 
 
+class _Writer(Writer):
+    """mcap's Writer with its chunk compression at zstd level 1 instead of zstandard's default 3
+    (half the CPU on our JSON chunks, and smaller here: 63 vs 68 kB per 256 kB chunk); the chunk
+    contents, indexes and summary are the base class's (mcap 1.x's `__finalize_chunk`, repeated
+    with only the compressor changed: not in mcap, which takes no level). Any other layout of
+    mcap's private state: the base class's method."""
+
+    def _Writer__finalize_chunk(self) -> None:  # overrides Writer.__finalize_chunk (name-mangled)
+        try:
+            import zlib
+
+            import zstandard
+            from mcap.records import Chunk, ChunkIndex
+            from mcap.writer import IndexType
+
+            cb = self._Writer__chunk_builder
+            comp = self._Writer__compression
+            zc = getattr(self, "_geol1_zstd", None)
+            if zc is None:
+                zc = self._geol1_zstd = zstandard.ZstdCompressor(level=1)
+        except (AttributeError, ImportError):
+            return Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
+        if comp != CompressionType.ZSTD:
+            return Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
+        if not cb or cb.num_messages == 0:
+            return None
+        self._Writer__statistics.chunk_count += 1
+        chunk_data = cb.end()
+        compressed = zc.compress(chunk_data)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=cb.message_start_time,
+                      message_end_time=cb.message_end_time,
+                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,
+                      uncompressed_size=len(chunk_data))
+        self._Writer__flush()
+        stream, rb = self._Writer__stream, self._Writer__record_builder
+        chunk_start_offset = stream.tell()
+        chunk.write(rb)
+        chunk_index = ChunkIndex(message_start_time=chunk.message_start_time,
+                                 message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start_offset,
+                                 chunk_length=rb.count, message_index_offsets={}, message_index_length=0,
+                                 compression=chunk.compression, compressed_size=len(compressed),
+                                 uncompressed_size=chunk.uncompressed_size)
+        self._Writer__flush()
+        message_index_start_offset = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:
+            for cid, index in cb.message_indices.items():
+                chunk_index.message_index_offsets[cid] = message_index_start_offset + rb.count
+                index.write(rb)
+        chunk_index.message_index_length = rb.count
+        self._Writer__flush()
+        self._Writer__chunk_indices.append(chunk_index)
+        cb.reset()
+        return None
+
+
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, seq, log, pub
 _INDEX_HEAD = struct.Struct("<BQHI")  # MCAP MessageIndex record: opcode, length, channel, bytes
 
@@ -154,19 +209,22 @@ _POSE_MSGS = frozenset({"LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "GEOL1_L1_
 class McapLogger:
     """Record bus frames into an MCAP file. Thread-safe (zenoh callbacks may call `record`)."""
 
+    #: False (a subclass's): the object path and mcap's own writer only, the reference the tests
+    #: and `geol1 bench transport` compare the fast paths with
+    _fast = True
+
     def __init__(self, path: str | Path, *, flush_interval_s: float = 0.5, chunk_size: int = 256 * 1024,
                  compression: str = "zstd", timer: bool = True, poses: bool = True,
                  metadata: dict[str, str] | None = None) -> None:
         self.path = Path(path)
         self._fh = open(self.path, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp)
+        self._w = (_Writer if self._fast else Writer)(self._fh, chunk_size=chunk_size, compression=comp)
         self._w.start(profile="", library="geol1")
         if metadata:
             self._w.add_metadata("geol1", {str(k): str(v) for k, v in metadata.items()})
         self._codec = Codec(validate=False)
         self._add = _MessageAdder(self._w)
-        self._fast = True  # False: the object path only (the reference the tests compare with)
         self._parsed: dict[str, tuple[str, str, str] | None] = {}  # key -> keys.parse(key)
         self._fox: dict[str, tuple[str, str, bytes]] = {}  # foxglove schemas by type name
         self._lock = threading.RLock()

@@ -220,24 +220,64 @@ def _log_frames(rng: random.Random) -> list[tuple[str, object]]:
     return out
 
 
+def _ref_logger():
+    from geol1.protocols.mcap_log import McapLogger
+
+    class RefLogger(McapLogger):
+        _fast = False
+
+    return RefLogger
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_logger_fast_path_writes_the_same_file_as_the_object_path(tmp_path, seed):
     from geol1.protocols.mcap_log import McapLogger
 
+    _RefLogger = _ref_logger()
+
     frames = _log_frames(random.Random(seed))
     paths = []
-    for fast in (True, False):
-        p = tmp_path / f"log-{fast}.mcap"
-        log = McapLogger(p, timer=False, chunk_size=4096)  # many chunks, incl. roll-over mid-run
-        log._fast = fast
+    for cls in (McapLogger, _RefLogger):
+        p = tmp_path / f"log-{cls._fast}.mcap"
+        log = cls(p, timer=False, chunk_size=4096)  # many chunks, incl. roll-over mid-run
         for i, (key, frame) in enumerate(frames):
             log.record(key, frame, 1000 * i + (7 if i % 5 == 0 else 0), 999 * i)
             if i == 300:
                 log.flush()
         log.close()
         paths.append(p)
-    a, b = (p.read_bytes() for p in paths)
-    assert len(a) > 20_000 and a == b
+    # the same records, channels, schemas, indexes and summary; only the chunks' zstd level differs
+    fast, ref = (_mcap_content(p) for p in paths)
+    assert len(fast["messages"]) > 600 and fast == ref
+    for cls in (McapLogger, _RefLogger):  # and byte for byte with compression off
+        p = tmp_path / f"raw-{cls._fast}.mcap"
+        log = cls(p, timer=False, chunk_size=4096, compression="none")
+        for i, (key, frame) in enumerate(frames):
+            log.record(key, frame, 1000 * i, 999 * i)
+        log.close()
+    assert (tmp_path / "raw-True.mcap").read_bytes() == (tmp_path / "raw-False.mcap").read_bytes()
+
+
+def _mcap_content(path) -> dict:
+    """Everything a reader sees in an MCAP file except the compressed bytes themselves."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        summ = r.get_summary()
+        msgs = [(c.topic, s.name if s else "", m.log_time, m.publish_time, m.sequence, m.data)
+                for s, c, m in r.iter_messages(log_time_order=False)]
+        st = summ.statistics
+        chunks = [(ci.message_start_time, ci.message_end_time, ci.compression, ci.uncompressed_size,
+                   sorted(ci.message_index_offsets)) for ci in summ.chunk_indexes]
+        stats = (st.message_count, st.chunk_count, st.channel_count, st.schema_count, st.message_start_time,
+                 st.message_end_time, dict(st.channel_message_counts))
+        chans = sorted((c.id, c.topic, c.message_encoding, c.schema_id) for c in summ.channels.values())
+        schemas = sorted((s.id, s.name, s.encoding, s.data) for s in summ.schemas.values())
+    with open(path, "rb") as fh:  # the linear reader too (what a truncated log is read with)
+        lin = [(c.topic, m.log_time, m.data) for _, c, m in NonSeekingReader(fh).iter_messages(log_time_order=False)]
+    assert lin == [(t, lt, d) for t, _, lt, _, _, d in msgs]
+    return {"messages": msgs, "chunks": chunks, "stats": stats, "channels": chans, "schemas": schemas}
 
 
 def _outcome(fn, *a, **kw):

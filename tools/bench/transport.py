@@ -32,7 +32,8 @@ lockstep SIL's hot path): `Codec.decode` (with value checks), `Codec.encode`, `C
 (incl. the foxglove poses) over the SIL's per-tick traffic mix. Each next to its pymavlink /
 object-path baseline measured in the same run (`*_baseline_us`, `*_speedup`): the codec with its
 compiled fast paths off (`Codec._fast = False`: pymavlink's decode and pack) and the logger on
-its object path (`McapLogger._fast = False`, that pymavlink codec). `--frames-only` runs just these.
+its object path (a `McapLogger` subclass with `_fast = False`: mcap's own writer, that pymavlink
+codec). `--frames-only` runs just these.
 """
 
 from __future__ import annotations
@@ -367,10 +368,12 @@ def _per_frame() -> dict:
     res["frame_inproc_publish_deliver_poll_us"] = round(_cpu_us(pub_poll, 20_000), 2)
 
     # the logger over the SIL mix (incl. foxglove poses), fast vs object path + pymavlink codec
+    class RefLogger(McapLogger):
+        _fast = False  # object path, mcap's own writer
+
     def log_cost(fast_path: bool) -> float:
         with tempfile.TemporaryDirectory() as d:
-            log = McapLogger(Path(d) / "bench.mcap", timer=False)
-            log._fast = fast_path
+            log = (McapLogger if fast_path else RefLogger)(Path(d) / "bench.mcap", timer=False)
             log._codec._fast = fast_path
             i = [0]
 
