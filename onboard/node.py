@@ -18,6 +18,13 @@ The pieces: `OnboardConfig` (scenario `[onboard]`), `OnboardCore` (one tick, no 
 holding frozen law/estimator/state-machine states), `SilBackend` (the `Backend` over the bus:
 HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out), `OnboardNode` (the shell: bus, link emulation, lockstep
 bookkeeping, logging) and the CLI. See tools/sil.py for the lockstep protocol.
+
+Speed (the lockstep SIL runs this tick as fast as the CPU allows): the tick works in plain Python
+floats, rotations as 9 entries row-major (geol1.so3's *_entries twins), the estimator as an
+`estimator.FastState`, the laws through their float ticks (l1_fast, pd.step_fast, pid_fast); the
+estimator's and l1_fast's arithmetic kernels are numba-compiled when numba is installed
+(`enable_jit`; GEOL1_JIT=0 keeps the Python kernels, which give the same floats bit for bit).
+Every fast form is tested equal to its readable numpy form (tests/onboard/test_onboard_fast.py).
 """
 
 from __future__ import annotations
@@ -344,7 +351,6 @@ class OnboardCore:
                 self.x_est, imu_ok, _, _, _ = est.step_fast(self.x_est, imu.t, imu.gyro, imu.accel, cfg.estimator,
                                                             mocap_R, trust, self.mocap_t)
         acks = []
-        events: list = []
         cmd = None
         for name, cmd_id in cmds:
             if cmd is None:
@@ -353,9 +359,7 @@ class OnboardCore:
             else:
                 acks.append((cmd_id, None))  # one command per tick; the rest are denied
         fresh = new_setpoint and self.sp is not None
-        self.sm, ev = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, False, cfg.failsafe)
-        if ev:
-            events += ev
+        self.sm, events = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, False, cfg.failsafe)
         mode = _MODE_OF[self.sm.state]
         x = self.x_est
         if x is None or mode == _OFF:
