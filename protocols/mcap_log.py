@@ -203,6 +203,18 @@ class _MessageAdder:
             self.finalize()
 
 
+_FM: Any = None
+
+
+def _foxglove_messages() -> Any:
+    global _FM
+    if _FM is None:
+        import foxglove.messages as fm
+
+        _FM = fm
+    return _FM
+
+
 _POSE_MSGS = frozenset({"LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETRY"})
 
 
@@ -227,6 +239,7 @@ class McapLogger:
         self._add = _MessageAdder(self._w)
         self._parsed: dict[str, tuple[str, str, str] | None] = {}  # key -> keys.parse(key)
         self._fox: dict[str, tuple[str, str, bytes]] = {}  # foxglove schemas by type name
+        self._pose_names: dict[tuple[str, str, str | None], tuple[str, str, str]] = {}
         self._lock = threading.RLock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -335,16 +348,19 @@ class McapLogger:
     def log_pose(self, name: str, t_ns: int, x: Any, q_wxyz: Any, *, vehicle: str = "",
                  child_frame: str | None = None) -> None:
         """A pose (position NED m, quaternion w,x,y,z body FRD -> NED) as /tf + /pose/<name>."""
-        import foxglove.messages as fm
-
+        fm = _foxglove_messages()
         with self._lock:
             ts = fm.Timestamp(sec=int(t_ns // 1_000_000_000), nsec=int(t_ns % 1_000_000_000))
-            w, qx, qy, qz = (float(v) for v in q_wxyz)
-            px, py, pz = (float(v) for v in x)
+            w, qx, qy, qz = map(float, q_wxyz)
+            px, py, pz = map(float, x)
             rot = fm.Quaternion(x=qx, y=qy, z=qz, w=w)
             pos = fm.Vector3(x=px, y=py, z=pz)
-            prefix = f"{vehicle}/" if vehicle else ""
-            child = child_frame or f"{prefix}base_link{'' if name == 'true' else '_' + name}"
+            names = self._pose_names.get((vehicle, name, child_frame))
+            if names is None:  # (prefix, child frame, pose topic) of this pose
+                prefix = f"{vehicle}/" if vehicle else ""
+                child = child_frame or f"{prefix}base_link{'' if name == 'true' else '_' + name}"
+                names = self._pose_names[(vehicle, name, child_frame)] = (prefix, child, f"/pose/{prefix}{name}")
+            prefix, child, topic = names
             tf_id = self._channels.get("/tf")
             if tf_id is None:
                 tf_id = self._channel("/tf", *self._fox_schema("FrameTransform"), "protobuf")
@@ -358,12 +374,10 @@ class McapLogger:
             tf = fm.FrameTransform(timestamp=ts, parent_frame_id="ned", child_frame_id=child,
                                    translation=pos, rotation=rot)
             self._write(tf_id, tf.encode(), t_ns, t_ns)
-            topic = f"/pose/{prefix}{name}"
             pid = self._channels.get(topic)
             if pid is None:
                 pid = self._channel(topic, *self._fox_schema("PoseInFrame"), "protobuf")
-            pif = fm.PoseInFrame(timestamp=ts, frame_id="ned",
-                                 pose=fm.Pose(position=fm.Vector3(x=px, y=py, z=pz), orientation=rot))
+            pif = fm.PoseInFrame(timestamp=ts, frame_id="ned", pose=fm.Pose(position=pos, orientation=rot))
             self._write(pid, pif.encode(), t_ns, t_ns)
 
     def _fox_schema(self, name: str) -> tuple[str, str, bytes]:
@@ -398,7 +412,8 @@ class McapLogger:
 
     def _pose_if_unit(self, name: str, t_ns: int, x: Any, q: Any, vehicle: str) -> None:
         n = math.sqrt(sum(v * v for v in q))
-        if math.isfinite(n) and 0.5 < n < 1.5 and all(math.isfinite(v) for v in x):
+        if math.isfinite(n) and 0.5 < n < 1.5 and math.isfinite(x[0]) and math.isfinite(x[1]) \
+                and math.isfinite(x[2]):
             self.log_pose(name, t_ns, x, [v / n for v in q], vehicle=vehicle)
 
     # ---- flushing ----
