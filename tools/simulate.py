@@ -319,7 +319,7 @@ def run_attitude(
     _check_plant_batch(p, batch)
     m_true = p.per_element(p.m_true, len(batch)) if isinstance(p, PlantBatch) else p.m_true
     f_hover = np.broadcast_to(m_true * p.vehicle.g, batch).copy()
-    kw = {"J_inv": J_inv} if law == "l1" else {}
+    kw = {"J_inv": J_inv} if law in ("l1", "euler_l1") else {}
     log = _Logger()
     R, s = R0.copy(), s0
     so3 = (0,) + tuple(2 + i for i in _so3_slots(mod, s0))
