@@ -310,3 +310,39 @@ def test_compiled_message_builder_matches_the_interpreted_one(cls):
             kw["no_such_field"] = 1
         assert _outcome(Codec.message, cls.msgname, **kw) == _outcome(Codec._message_ref, cls.msgname, **kw)
     assert _outcome(Codec.message, "NO_SUCH_MSG") == _outcome(Codec._message_ref, "NO_SUCH_MSG")
+
+
+def test_the_sil_messages_take_the_fast_paths():
+    """The SIL's traffic never reaches pymavlink's decode or pack (a regression guard: HIL_SENSOR's
+    field `id` once shadowed the class id and sent every IMU frame down pymavlink's path).
+    Observed with `sys.setprofile`, nothing replaced."""
+    import sys
+
+    from geol1.protocols import keys
+
+    names = sorted(set(keys.LINK_CLASS) | {"POSITION_TARGET_LOCAL_NED", "GEOL1_L1_TELEMETRY"})
+    slow = {dialect.MAVLink.decode.__code__, dialect.MAVLink_message._pack.__code__}
+    c = Codec(3, 4)
+    rng = random.Random(1)
+    work = []
+    for name in names:
+        cls = MSG_CLASSES[name]
+        m = random_msg(cls, rng, zeros=0.5, special=False)
+        if name == "HIL_SENSOR":
+            m.id = 3  # the sensor-instance field, not the message id
+        work.append(m)
+    hits = []
+
+    def prof(frame, event, arg):
+        if event == "call" and frame.f_code in slow:
+            hits.append(frame.f_code.co_name)
+
+    sys.setprofile(prof)
+    try:
+        for m in work:
+            f = c.encode(m)
+            c.classify(f)
+            frame_fields(f)
+    finally:
+        sys.setprofile(None)
+    assert hits == []
