@@ -748,14 +748,17 @@ class OnboardNode:
     def _tick(self, imu: ImuSample, k: int, t: float, truth) -> None:
         core = self.core
         new_sp = False
-        for m in self.mocap_sub.drain():
+        while (m := self.mocap_sub.poll()) is not None:  # (poll, not drain: no list per tick)
             core.on_mocap(m.time_usec * 1e-6, m.q)
-        for m in self.sp_sub.drain():
+        while (m := self.sp_sub.poll()) is not None:
             sp = Setpoint.make(m.time_usec * 1e-6, m.F, m.psi, m.Omega_d, m.dOmega_d)
             new_sp = core.on_setpoint(sp) or new_sp
         cmds = []
         for sub in (self.cmd_sub, self.gcs_cmd_sub):
-            for m in sub.drain():
+            first = sub.poll()
+            if first is None:
+                continue
+            for m in [first, *sub.drain()]:  # all of this tick's commands first, then the acks
                 name = command_name(m)
                 if name is None:
                     self._ack(int(m.command), MAV_RESULT_UNSUPPORTED, t)
