@@ -59,9 +59,7 @@ try:  # msgspec (a viser dependency) encodes ~4x faster than json and writes NaN
     import msgspec as _msgspec
 
     _enc = _msgspec.json.Encoder()
-
-    def _dumps(d: dict[str, Any]) -> bytes:
-        return _enc.encode(d)
+    _dumps = _enc.encode  # dict -> JSON bytes (the bound method itself: one call less per frame)
 
 except ImportError:  # pragma: no cover - viser (and so msgspec) is a runtime dependency
 
@@ -322,7 +320,8 @@ class McapLogger:
                 self._write(cid, _dumps(d), log_ns, pub_ns)
                 if self.poses and name in _POSE_MSGS:
                     self._derive_poses(key, name, d, log_ns, pub_ns)
-            self._maybe_flush()
+            if time.monotonic() - self._last_flush >= self.flush_interval_s:  # _maybe_flush, inline
+                self.flush()
 
     def record_sample(self, sample: Any) -> None:
         """Record a `bus.Sample` (times in s on the bus clock)."""
