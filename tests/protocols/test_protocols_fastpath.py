@@ -131,7 +131,7 @@ def test_truncated_extended_and_corrupt_payloads_match_pymavlink(data):
     src = Codec(9, 4, validate=False)
     frame = src.encode(random_msg(cls, rng, zeros=0.1))
     full = cls.unpacker.size
-    plen = data.draw(st.integers(1, min(255, full + 8)))
+    plen = data.draw(st.integers(0, min(255, full + 8)))
     payload = (frame[10:-2] + bytes(rng.randint(0, 255) for _ in range(full + 8)))[:plen]
     f = _reframe(frame, payload, cls.crc_extra, bad_crc=data.draw(st.booleans()))
     for validate in (False, True):
