@@ -400,16 +400,22 @@ def _implicit_pair(d, eta_hat_dot, s, g: L1Gains, J, J_inv, h: float):
     base = _Jv(J, d["eta_d_ddot"]) - g.k_R_hat * d["e_eta_h"] + g.k_Omega_tilde * d["eta_d_dot"]
     w_t = d["eta_dot"] - g.c * _Jv(T(J_inv), d["e_eta_t"])
     rhs = _Jv(J, eta_hat_dot) + h * (base - s.sigma_f) + h * (s.sigma_hat + h * G * w_t)
-    w = _solve3(A, rhs)
+    w = _solve(A, rhs)
     sig_raw = s.sigma_hat + h * G * (w_t - w)
     sig = proj_ball(sig_raw, g)
     clipped = np.linalg.norm(sig_raw, axis=-1) > g.theta_max
     if np.any(clipped):
         A2 = J + h * g.k_Omega_tilde * I
         rhs2 = _Jv(J, eta_hat_dot) + h * (base - s.sigma_f + sig)
-        w2 = _solve3(A2, rhs2)
+        w2 = _solve(A2, rhs2)
         w = np.where(clipped[..., None], w2, w)
     return w, sig
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A x = b: one shared 3x3 A (the nominal J makes it constant) by its inverse, one BLAS
+    product for the whole batch; a batch of A by the adjugate (`l1._solve3`)."""
+    return b @ np.linalg.inv(A).T if A.ndim == 2 else _solve3(A, b)
 
 
 def _step_so3(s: EulerL1SO3State, meas, ref, d, g: L1Gains, J, J_inv, dt: float) -> EulerL1SO3State:
