@@ -1,7 +1,11 @@
 """MAVLink 2 codec over the generated geol1 dialect: encode, decode, sign, validate, count.
 
-All framing, CRC and signing is pymavlink's (the generated `mavlink_geol1` module); this file only
+Framing, CRC and signing follow pymavlink (the generated `mavlink_geol1` module); this file
 classifies what pymavlink rejects and adds value checks (NaN/Inf, ranges) a flight stack needs.
+For speed (the 1 kHz lockstep runs several frames per tick through here) unsigned traffic of a
+codec without a key goes through per-message decoders/encoders compiled from pymavlink's own
+layout tables ("fast paths" below); they give pymavlink's very objects and bytes (tested over every
+dialect message), and everything else (signing, a bad CRC) is pymavlink's code itself.
 
 * One frame per payload: `Codec.decode(frame)` decodes exactly one MAVLink 2 frame; it never raises
   on bad input, it returns ``None`` and counts the reason in an `RxStats`.
