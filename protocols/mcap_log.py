@@ -14,6 +14,10 @@ Writer (`McapLogger`):
 * crash safety: the chunk in progress is closed and flushed to the OS every `flush_interval_s`
   (default 0.5 s, by the next `record` or by a timer thread) or when it reaches `chunk_size`, so a
   SIGKILLed writer loses at most the last interval. `close()` writes the summary/index.
+* cost (the in-process lockstep logs every frame synchronously): a good frame's fields come
+  straight from its bytes (`codec.frame_fields`), message records are written in one write and
+  chunks are compressed at zstd level 1; the records are the same as through pymavlink objects and
+  mcap's own writer (tests/protocols/test_protocols_fastpath.py compares them).
 
 Reader: `read_log(path)` -> `Log` with per-topic numpy arrays; it uses the indexed reader when the
 file has a summary and falls back to mcap's linear `NonSeekingReader` for a truncated file (all
