@@ -346,7 +346,7 @@ def _per_frame() -> dict:
             (Codec._message_ref if c is ref else c.message)(nv[0], **nv[1])))(next(it))),
     }
     for label, make in cases.items():
-        t_fast, t_ref = _cpu_us(make(fast), 4 * n), _cpu_us(make(ref), 4 * n)
+        t_fast, t_ref = _cpu_us(make(fast), 2 * n), _cpu_us(make(ref), 2 * n)
         res[f"frame_{label}_us"] = round(t_fast, 2)
         res[f"frame_{label}_baseline_us"] = round(t_ref, 2)
         res[f"frame_{label}_speedup"] = round(t_ref / t_fast, 2)
