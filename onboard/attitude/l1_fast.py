@@ -463,13 +463,18 @@ def enable_jit() -> bool:
         _core_k = _core_k_py
         return False
 
-    def _step_k_jit(x, R, Omega, R_d, Omega_d, dOmega_d, K):
-        try:
-            return stepj(x, R, Omega, R_d, Omega_d, dOmega_d, K)
-        except TypeError:  # an argument numba cannot take as it is (e.g. a list): as float tuples
-            f = lambda a: tuple(float(v) for v in a)
-            return stepj(f(x), f(R), f(Omega), f(R_d), f(Omega_d), f(dOmega_d), K)
+    def _tolerant(kernel):
+        def call(x, R, Omega, R_d, Omega_d, dOmega_d, K):
+            try:
+                return kernel(x, R, Omega, R_d, Omega_d, dOmega_d, K)
+            except TypeError:  # an argument numba cannot take as it is (e.g. a list): as float tuples
+                f = lambda a: tuple(float(v) for v in a)
+                return kernel(f(x), f(R), f(Omega), f(R_d), f(Omega_d), f(dOmega_d), K)
+        return call
 
-    _step_k = _step_k_jit
+    # stepj already holds the compiled core; Python callers of either kernel (e.g. `deriv` from
+    # tools.simulate with list arguments) go through the tolerant wrappers
+    _core_k = _tolerant(core)
+    _step_k = _tolerant(stepj)
     _jit_state["on"] = True
     return True

@@ -141,3 +141,14 @@ def test_fast_deriv_equals_readable(theta_max):
     xd, M, ok = l1_fast.deriv(l1_fast.state_from(s), (math.nan,) * 9, (0,) * 3, flat(np.eye(3)),
                               (0,) * 3, (0,) * 3, c)
     assert not ok and M == (0.0, 0.0, 0.0) and xd == (0.0,) * 18
+
+
+def test_compiled_kernels_keep_serving_python_callers():
+    """enable_jit swaps in compiled kernels for the node; callers elsewhere in the same process
+    (tools.simulate's continuous semantics, with list/array arguments) still get results."""
+    from geol1.onboard.attitude import l1_fast
+    from geol1.tools import simulate
+
+    l1_fast.enable_jit()
+    ser = simulate.run_attitude("l1", np.eye(3), np.eye(3), T_end=0.01, semantics="continuous")
+    assert np.all(np.isfinite(ser.Psi)) and ser.Psi[-1] < 1e-12
