@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from geol1 import jit
 from geol1.config import positive, require
 from geol1.frames import G
 from geol1.so3 import euler_zyx_to_R, exp, exp_fast, reorthonormalize_fast
@@ -461,39 +462,23 @@ _jit_state: dict = {}
 
 
 def enable_jit() -> bool:
-    """Compile `_step_k` with numba (nopython, no fastmath: the same IEEE operations in the same
-    order, so results equal the Python kernel bit for bit; a test holds them equal) when numba is
-    installed and the environment does not set GEOL1_JIT=0. Idempotent; returns whether the
-    compiled kernel is in use. Compiled code is cached next to this file."""
+    """Compile `_step_k` with numba (`geol1.jit`: bit-identical results, a test holds them equal;
+    GEOL1_JIT=0 keeps the Python kernel). Idempotent; returns whether the compiled kernel is in
+    use."""
     global _step_k
     if "on" in _jit_state:
         return _jit_state["on"]
     _jit_state["on"] = False
-    import os
+    if not jit.wanted():
+        return False
+    from numba import types as nt
 
-    if os.environ.get("GEOL1_JIT", "1") == "0":
-        return False
-    try:
-        import numba
-        from numba import types as nt
-    except ImportError:
-        return False
     f8, U = nt.float64, nt.UniTuple
     sig = (U(f8, 9), U(f8, 3), U(f8, 3), U(f8, 3), f8, f8, nt.int64, U(f8, 9), U(f8, 9), U(f8, 9), U(f8, 6))
-    try:
-        kj = numba.njit(sig, cache=True)(_step_k_py)
-    except Exception:  # noqa: BLE001 -- e.g. no writable cache location: the Python kernel
+    kj = jit.compile_kernel(_step_k_py, sig)
+    if kj is None:
         return False
-
-    def _step_k_jit(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P):
-        try:
-            return kj(R, b, gyro, accel, dt, acc_trust, mode, R_mocap, G_then, G_now, P)
-        except TypeError:  # an argument numba cannot take as it is: as float tuples
-            f = lambda a: tuple(float(v) for v in a)
-            return kj(f(R), f(b), f(gyro), f(accel), float(dt), float(acc_trust), int(mode), f(R_mocap),
-                      f(G_then), f(G_now), P)
-
-    _step_k = _step_k_jit
+    _step_k = jit.tolerant(kj)
     _jit_state["on"] = True
     return True
 

@@ -11,7 +11,7 @@ and interpreted (`rk4_step_py`); tests hold both equal to each other and, throug
 `fast.fast_step`, to the readable `plant.sim_step`. Compiled: ~1 us per step here instead of
 ~10 us interpreted (`# not in paper`: an implementation choice; numba's cache keeps the compile
 (~2 s) to the first run; `SimPlant` loads it at construction, outside any timed loop). Set
-GEOL1_NO_NUMBA=1 to run the interpreted twin (same results to rounding).
+GEOL1_JIT=0 to run the interpreted twin (same results to rounding; `geol1.jit`).
 
 Parameters `p` (`params`): h, m, g, J (9), J^-1 (9), m_a g r_a (3), mixer A (16), the lag
 factors at 0, h/2, h (3): 43 floats. y: 18 floats (x, v, R row-major, Omega); T, T_cmd: 4 rotor
@@ -21,16 +21,7 @@ inertial) at t, t + h/2, t + h.
 
 from __future__ import annotations
 
-import os
-
-try:  # optional: the pure-Python twin is used without it
-    if os.environ.get("GEOL1_NO_NUMBA"):
-        raise ImportError("GEOL1_NO_NUMBA set")
-    from numba import njit as _njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - depends on the environment
-    HAVE_NUMBA = False
+from geol1 import jit
 
 N_PARAMS = 43
 
@@ -162,10 +153,9 @@ def rk4_step_py(y, T, Tc, fM, rotors, th0, thh, th1, F0, Fh, F1, p):
     return yn, T1, f_last
 
 
-if HAVE_NUMBA:
-    # error_model="numpy": a division by zero gives inf/nan as in Python floats' IEEE cases (the
-    # caller checks finiteness), instead of numba's ZeroDivisionError checks on the hot path
-    rk4_step = _njit(cache=True, error_model="numpy")(rk4_step_py)
-else:  # pragma: no cover
-    rk4_step = rk4_step_py
+# error_model="numpy": a division by zero gives inf/nan as in Python floats' IEEE cases (the
+# caller checks finiteness), instead of numba's ZeroDivisionError checks on the hot path
+_compiled = jit.compile_kernel(rk4_step_py, error_model="numpy")
+HAVE_NUMBA = _compiled is not None  # the compiled kernel is in use
+rk4_step = _compiled if _compiled is not None else rk4_step_py
 

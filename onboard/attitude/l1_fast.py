@@ -20,8 +20,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from geol1.onboard.attitude.l1 import L1Gains, L1State, lowpass_alpha
 
+from geol1 import jit
+from geol1.onboard.attitude.l1 import L1Gains, L1State, lowpass_alpha
 from geol1.vehicle import Vehicle, mix_fast
 
 _isfinite = math.isfinite
@@ -435,46 +436,31 @@ _jit_state: dict = {}
 
 
 def enable_jit() -> bool:
-    """Compile `_core_k`/`_step_k` with numba (nopython, no fastmath: the same IEEE operations
-    in the same order, so results equal the Python kernels bit for bit; a test holds them equal)
-    when numba is installed and the environment does not set GEOL1_JIT=0. Idempotent; returns
-    whether the compiled kernels are in use. Compiled code is cached next to this file."""
+    """Compile `_core_k`/`_step_k` with numba (`geol1.jit`: bit-identical results, a test holds
+    them equal; GEOL1_JIT=0 keeps the Python kernels). Idempotent; returns whether the compiled
+    kernels are in use."""
     global _core_k, _step_k
     if "on" in _jit_state:
         return _jit_state["on"]
     _jit_state["on"] = False
-    import os
+    if not jit.wanted():
+        return False
+    from numba import types as nt
 
-    if os.environ.get("GEOL1_JIT", "1") == "0":
-        return False
-    try:
-        import numba
-        from numba import types as nt
-    except ImportError:
-        return False
     f8, U = nt.float64, nt.UniTuple
     K = nt.Tuple((U(f8, 9), U(f8, 9), U(f8, 9)) + (f8,) * 10)
     sig = (U(f8, 18), U(f8, 9), U(f8, 3), U(f8, 9), U(f8, 3), U(f8, 3), K)
-    try:
-        core = numba.njit(sig, cache=True)(_core_k_py)
-        _core_k = core  # the compiled _step_k calls the compiled _core_k
-        stepj = numba.njit(sig, cache=True)(_step_k_py)
-    except Exception:  # noqa: BLE001 -- e.g. no writable cache location: the Python kernels
+    core = jit.compile_kernel(_core_k_py, sig)
+    if core is None:
+        return False
+    _core_k = core  # the compiled _step_k calls the compiled _core_k (resolved at its compile)
+    stepj = jit.compile_kernel(_step_k_py, sig)
+    if stepj is None:
         _core_k = _core_k_py
         return False
-
-    def _tolerant(kernel):
-        def call(x, R, Omega, R_d, Omega_d, dOmega_d, K):
-            try:
-                return kernel(x, R, Omega, R_d, Omega_d, dOmega_d, K)
-            except TypeError:  # an argument numba cannot take as it is (e.g. a list): as float tuples
-                f = lambda a: tuple(float(v) for v in a)
-                return kernel(f(x), f(R), f(Omega), f(R_d), f(Omega_d), f(dOmega_d), K)
-        return call
-
-    # stepj already holds the compiled core; Python callers of either kernel (e.g. `deriv` from
-    # tools.simulate with list arguments) go through the tolerant wrappers
-    _core_k = _tolerant(core)
-    _step_k = _tolerant(stepj)
+    # Python callers of either kernel (e.g. `deriv` from tools.simulate with list arguments)
+    # go through the tolerant wrappers
+    _core_k = jit.tolerant(core)
+    _step_k = jit.tolerant(stepj)
     _jit_state["on"] = True
     return True

@@ -1,0 +1,65 @@
+"""Optional numba compilation of the float kernels on the 1 kHz paths (the plant's RK4 step, the
+onboard estimator and L1 ticks), written once for all of them.
+
+A kernel is a plain-Python function over floats and float tuples. `compile_kernel(fn, sig)`
+returns numba's nopython compilation of it (cached next to its source, no fastmath: the same IEEE
+operations in the same order, so each user's test holds compiled == interpreted), or None when
+numba is not installed, the environment sets GEOL1_JIT=0, or compilation fails (e.g. no
+writable cache location) — the caller then keeps the interpreted kernel. `tolerant(kernel)` lets
+callers that pass lists or arrays use a compiled kernel with an explicit signature (they are
+converted to float tuples on numba's TypeError). `# not in paper`: an implementation choice.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable
+
+ENV = "GEOL1_JIT"  # "0": interpreted kernels everywhere (same results)
+
+
+def wanted() -> bool:
+    """Whether compilation is allowed here (numba installed and GEOL1_JIT is not "0")."""
+    if os.environ.get(ENV, "1") == "0":
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def compile_kernel(fn: Callable, sig: Any = None, **options: Any) -> Callable | None:
+    """numba.njit(sig, cache=True, **options)(fn), or None where that is not wanted or fails."""
+    if not wanted():
+        return None
+    import numba
+
+    try:
+        if sig is None:
+            return numba.njit(cache=True, **options)(fn)
+        return numba.njit(sig, cache=True, **options)(fn)
+    except Exception:  # noqa: BLE001 -- any compile failure: the interpreted kernel runs
+        return None
+
+
+def _as_floats(a: Any) -> Any:
+    if isinstance(a, (bool, int, float)):
+        return a
+    try:
+        return tuple(float(v) for v in a)
+    except TypeError:  # a nested tuple (e.g. compiled gains): as it is
+        return a
+
+
+def tolerant(kernel: Callable) -> Callable:
+    """`kernel`, retried with sequence arguments as float tuples when numba refuses their types."""
+
+    def call(*args: Any) -> Any:
+        try:
+            return kernel(*args)
+        except TypeError:
+            return kernel(*(_as_floats(a) for a in args))
+
+    call.__wrapped__ = kernel  # type: ignore[attr-defined]
+    return call
