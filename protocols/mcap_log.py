@@ -21,7 +21,8 @@ Writer (`McapLogger`):
 
 Reader: `read_log(path)` -> `Log` with per-topic numpy arrays; it uses the indexed reader when the
 file has a summary and falls back to mcap's linear `NonSeekingReader` for a truncated file (all
-complete chunks). `recover(src, dst)` rewrites a truncated log into an indexed one.
+complete chunks). `recover(src, dst)` rewrites a truncated log into an indexed one; `merge(srcs,
+dst)` makes one log of several (each process's own), poses derived over the merged stream.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import struct
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -524,6 +525,40 @@ def recover(src: str | Path, dst: str | Path) -> int:
                           data=rec.data, sequence=rec.sequence)
             n += 1
         w.finish()
+    return n
+
+
+POSE_SOURCES = ("LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETRY")
+
+
+def merge(sources: Sequence[str | Path], dst: str | Path, *, metadata: dict[str, str] | None = None,
+          poses: bool = True) -> int:
+    """One log from several (e.g. each process's own, `geol1 sil --lockstep` over Zenoh): every bus
+    message of the sources in log-time order (equal times: the sources' order, then file order, so
+    each topic keeps its order), with its schema and channel; the Foxglove pose channels (/tf,
+    /pose/...) are derived afresh over the merged stream, as one logger seeing every frame would
+    (a source's own pose channels are left out). Truncated sources give what they hold. Returns
+    the messages written."""
+    import heapq
+
+    def stream(path: str | Path) -> Iterator[tuple[int, str, tuple[str, str, bytes], str, Any]]:
+        for topic, sk, menc, m in _iter_full(path):
+            if topic == "/tf" or topic.startswith("/pose/"):
+                continue
+            yield m.log_time, topic, sk, menc, m
+
+    lg = McapLogger(dst, timer=False, poses=poses, metadata=metadata)
+    n = 0
+    try:
+        for log_ns, topic, (sname, senc, sdata), menc, m in heapq.merge(*(stream(p) for p in sources),
+                                                                        key=lambda r: r[0]):
+            cid = lg._channel(topic, sname, senc, sdata, menc)
+            lg._write(cid, m.data, log_ns, m.publish_time)
+            n += 1
+            if poses and menc == "json" and sname.startswith("mavlink.") and sname[8:] in POSE_SOURCES:
+                lg._derive_poses(topic, sname[8:], json.loads(m.data), log_ns, m.publish_time)
+    finally:
+        lg.close()
     return n
 
 

@@ -34,6 +34,8 @@ def add_process_arguments(
     p.add_argument("--out", default=None, help="directory for this process's MCAP log and summary JSON")
     p.add_argument("--vehicle-id", default="quad0", help="key chunk of this vehicle (geol1/<id>/...)")
     p.add_argument("--no-log", action="store_true", help="no MCAP of this process (geol1 sil logs centrally)")
+    p.add_argument("--no-poses", action="store_true",
+                   help="no Foxglove pose channels in this process's MCAP (geol1 sil derives them when it merges the logs)")
     g = p.add_argument_group("transport (Zenoh)")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
@@ -66,7 +68,7 @@ def open_process(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         if not args.no_log:
-            rec = McapLogger(out / f"{process}.mcap",
+            rec = McapLogger(out / f"{process}.mcap", poses=not getattr(args, "no_poses", False),
                              metadata={"scenario": scenario_name, "seed": str(args.seed)})
     bus = ZenohBus(args.vehicle_id, process, zcfg)
     stop = threading.Event()

@@ -77,8 +77,9 @@ class FlightLog:
     """The run's MCAP: every frame crossing the bus, recorded off the control path.
 
     Attached to the bus as one more subscriber of ``geol1/**`` (in the launcher's own process for
-    `--bus zenoh`, so logging costs the flight processes nothing; synchronously for `--bus
-    inproc`). Log time = publish time (sim time) in lockstep, the wall clock otherwise; frames
+    a real-time `--bus zenoh` run, so logging costs the flight processes nothing; synchronously
+    for `--bus inproc`; a lockstep Zenoh run merges the processes' own logs instead,
+    `merge_process_logs`). Log time = publish time (sim time) in lockstep, the wall clock otherwise; frames
     published with a negative time (the start-up handshake's heartbeats) are not flight data
     and are skipped."""
 
@@ -230,8 +231,13 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
 
     port = free_port()
+    # the flight log: in lockstep each process records what it publishes (no extra copy of every
+    # frame to the launcher's session: that copy, its wake-ups and its logging cost ~30 % of the
+    # lockstep rate on two cores) and the logs are merged into flight.mcap at the end (sim-time
+    # stamps: the same records as the launcher's logger would write); in real time the launcher
+    # records every frame as it arrives (wall-clock stamps of one clock)
     common = ["--scenario", str(sc.source), "--seed", str(seed), "--duration", str(dur), "--out", str(out),
-              "--no-log"]
+              *(["--no-poses"] if lockstep else ["--no-log"])]
     if lockstep:
         common.append("--lockstep")
     if link:
@@ -240,8 +246,9 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep]))  # logger + GCS bridge; the others connect here
     meta = {"scenario": sc.name, "seed": str(seed), "controller": str(controller), "link": str(link),
             "bus": "zenoh", "lockstep": str(lockstep).lower()}
-    flog = FlightLog(out / "flight.mcap", meta, lockstep)
-    flog.attach(hub)
+    flog = None if lockstep else FlightLog(out / "flight.mcap", meta, lockstep)
+    if flog is not None:
+        flog.attach(hub)
     bridge = start_gcs(gcs, hub) if gcs else None
     cmds = {
         "plant": _cmd("plant", [*common, "--connect", ep, "--progress", "--actuator-delay", str(actuator_delay),
@@ -297,7 +304,10 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         if bridge is not None:
             bridge.close()
         hub.close()
-        flog.close()
+        if flog is not None:
+            flog.close()
+        else:
+            merge_process_logs(out, meta)
     if failure == "interrupted":
         raise KeyboardInterrupt
     if failure is not None:
@@ -316,6 +326,28 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     res["rtf"] = res["plant"].get("rtf", 0.0)
     res["metrics_start"] = sc.section("ground").get("metrics_start", 0.0)
     return res
+
+
+PROCESS_LOGS = ("plant", "ground", "onboard")
+
+
+def merge_process_logs(out: Path, meta: dict) -> int:
+    """`out/{plant,ground,onboard}.mcap` -> `out/flight.mcap` (protocols.mcap_log.merge); the
+    per-process logs are removed once merged (a run directory then replays as one log), kept if
+    the merge fails. Returns the messages merged."""
+    from geol1.protocols.mcap_log import merge
+
+    srcs = [out / f"{n}.mcap" for n in PROCESS_LOGS if (out / f"{n}.mcap").exists()]
+    if not srcs:
+        return 0
+    try:
+        n = merge(srcs, out / "flight.mcap", metadata=meta)
+    except Exception as exc:  # keep what the processes wrote
+        print(f"sil: merging the process logs failed ({exc}); they stay in {out}/", file=sys.stderr)
+        return 0
+    for p in srcs:
+        p.unlink()
+    return n
 
 
 def _progress_time(path: Path) -> float | None:

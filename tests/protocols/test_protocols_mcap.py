@@ -236,3 +236,43 @@ def test_many_records_across_chunks_round_trip(tmp_path):
     with open(p, "rb") as fh:
         assert make_reader(fh).get_summary().statistics.chunk_count > 10
     np.testing.assert_array_equal(read_log(p)["geol1/q/plant/HIL_SENSOR"]["time_usec"], np.arange(5000))
+
+
+def test_merged_process_logs_equal_one_logger_of_every_frame(tmp_path):
+    """Per-process logs (each process records what it publishes, no poses), merged, hold the same
+    records as one logger that saw every frame, the pose channels derived over the merged stream
+    included (`geol1 sil --lockstep` over Zenoh writes its flight.mcap this way)."""
+    from geol1.protocols.mcap_log import iter_records, merge
+
+    net = InProcNetwork(SimClock())
+    plant, onboard = Node(net.bus("quad0", "plant"), Codec(1, 25)), Node(net.bus("quad0", "onboard"), Codec(1, 1))
+    one = McapLogger(tmp_path / "one.mcap", timer=False)
+    one.attach(net.bus("quad0", "logger"))
+    per = {n: McapLogger(tmp_path / f"{n}.mcap", timer=False, poses=False) for n in ("plant", "onboard")}
+    for n, lg in per.items():
+        lg.attach(net.bus("quad0", f"logger-{n}"), f"geol1/quad0/{n}/**")
+    for i in range(150):
+        t = i * 1e-2
+        net.clock.set(t)
+        q = R_to_quat(euler_zyx_to_R(0.1 * np.sin(t), 0.2, 0.3 * t)).tolist()
+        plant.send("LOCAL_POSITION_NED", time_boot_ms=i * 10, x=np.cos(t), y=np.sin(t), z=-1.5)
+        plant.send("HIL_STATE_QUATERNION", time_usec=int(t * 1e6), attitude_quaternion=q)
+        if i % 3 == 0:
+            onboard.send("GEOL1_L1_TELEMETRY", time_usec=int(t * 1e6), q_hat=q, q_d=[1, 0, 0, 0], Psi=0.01 * i)
+    for lg in (one, *per.values()):
+        lg.close()
+    n = merge([tmp_path / "plant.mcap", tmp_path / "onboard.mcap"], tmp_path / "merged.mcap")
+
+    def records(p):
+        by_topic: dict = {}
+        for r in iter_records(p):
+            by_topic.setdefault(r.topic, []).append((r.log_time, r.publish_time, r.schema, r.data))
+        return by_topic
+
+    a, b = records(tmp_path / "one.mcap"), records(tmp_path / "merged.mcap")
+    assert not any(t.startswith("/pose/") for t in records(tmp_path / "plant.mcap"))
+    assert any(t.startswith("/pose/") for t in b) and "/tf" in b
+    assert a == b
+    assert n == sum(len(v) for k, v in b.items() if k.startswith("geol1/"))
+    times = [r.log_time for r in iter_records(tmp_path / "merged.mcap")]
+    assert times == sorted(times)
