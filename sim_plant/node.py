@@ -132,6 +132,10 @@ class PlantNode:
     def _publish_tick(self) -> None:
         k, t, M = self.k, self.k * DT, self.M
         moc, imus = self._samples()
+        if imus:  # first: the onboard's tick waits for it (lockstep: the critical path)
+            s = imus[-1]
+            self._pub("HIL_SENSOR", M.MAVLink_hil_sensor_message(
+                k * 1000, s[4], s[5], s[6], s[1], s[2], s[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s[7]), 0x3F, 0), t)
         if moc:
             e = moc[-1]
             self._mocap_last = (int(round(e[0] * 1e6)), list(e[4:8]), e[1], e[2], e[3])
@@ -146,10 +150,6 @@ class PlantNode:
                 k * 1000, list(quat_from_entries(*R)), Om[0], Om[1], Om[2], 0, 0,
                 int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
                 _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3)), t)
-        if imus:
-            s = imus[-1]
-            self._pub("HIL_SENSOR", M.MAVLink_hil_sensor_message(
-                k * 1000, s[4], s[5], s[6], s[1], s[2], s[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s[7]), 0x3F, 0), t)
         if k % 1000 == 0:
             self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(13, 0, 0, 0, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second
