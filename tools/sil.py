@@ -89,12 +89,19 @@ class FlightLog:
         self.log = McapLogger(path, metadata=meta)
         self.lockstep = lockstep
         self.count = 0
+        self.timed = False  # run_inproc(cpu_breakdown=True): thread CPU spent recording, in cpu_s
+        self.cpu_s = 0.0
 
     def on_sample(self, s: Any) -> None:
         if not (s.t_pub >= 0.0):
             return
         pub = int(round(s.t_pub * 1e9))
-        self.log.record(s.key, s.frame, pub if self.lockstep else None, pub)
+        if self.timed:
+            c = time.thread_time()
+            self.log.record(s.key, s.frame, pub if self.lockstep else None, pub)
+            self.cpu_s += time.thread_time() - c
+        else:
+            self.log.record(s.key, s.frame, pub if self.lockstep else None, pub)
         self.count += 1
 
     def attach(self, bus: Any) -> Any:
@@ -107,11 +114,14 @@ class FlightLog:
 def run_inproc(scenario: str, *, controller: str | None = None, link: str | None = None, seed: int = 0,
                duration: float | None = None, out: Path | None = None, truth_attitude: bool = False,
                actuator_delay: int = 1, progress: Any = None, faults: Any = None,
-               stop: threading.Event | None = None, log: bool = True) -> dict:
+               stop: threading.Event | None = None, log: bool = True, cpu_breakdown: bool = False) -> dict:
     """Fly one scenario in this process (lockstep, in-process bus); returns the per-process summaries.
 
     `faults(t, nodes)` (tests) is called once per tick with the sim time and the node dict, to
-    inject faults (e.g. close a bus, change a link profile)."""
+    inject faults (e.g. close a bus, change a link profile). `cpu_breakdown` (`geol1 bench sil`):
+    also measure the thread CPU time of each node's pumps and of the logger, in us per tick, as
+    ``res["cpu_us_per_tick"]`` (the logger records synchronously inside the publishing node's
+    pump, so its share is also inside that node's figure)."""
     from geol1.ground.node import GroundNode
     from geol1.ground.node import config_from_dict as ground_cfg
     from geol1.onboard.node import PEER_BITS, OnboardNode, link_factory
@@ -148,6 +158,10 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     onboard.peers = ground.peers = sum(PEER_BITS.values())  # in one process everyone is connected
     nodes = {"plant": plant, "onboard": onboard, "ground": ground}
     n_end = plant.n_end
+    cpu = [0.0, 0.0, 0.0]
+    tt = time.thread_time
+    if flog is not None:
+        flog.timed = cpu_breakdown
     t0 = time.perf_counter()
     next_p = 5.0
     last_k = -1
@@ -155,9 +169,21 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
         while not (plant.done and onboard.k >= n_end):
             if stop is not None and stop.is_set():
                 break
-            a = plant.pump()
-            b = ground.pump()
-            c = onboard.pump()
+            if cpu_breakdown:
+                c0 = tt()
+                a = plant.pump()
+                c1 = tt()
+                b = ground.pump()
+                c2 = tt()
+                c = onboard.pump()
+                c3 = tt()
+                cpu[0] += c1 - c0
+                cpu[1] += c2 - c1
+                cpu[2] += c3 - c2
+            else:
+                a = plant.pump()
+                b = ground.pump()
+                c = onboard.pump()
             if not (a or b or c):
                 raise RuntimeError(f"in-process lockstep stalled at tick {plant.k} (onboard at {onboard.k})")
             if faults is not None and plant.k != last_k:
@@ -174,6 +200,10 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
            "wall_time_s": wall, "sim_time_s": plant.k * DT, "link": prof.name, "bus": "inproc",
            "controller": ocfg.controller, "scenario": sc.name, "metrics_start": gcfg.metrics_start}
     res["rtf"] = res["sim_time_s"] / wall if wall > 0 else 0.0
+    if cpu_breakdown and plant.k > 0:
+        us = 1e6 / plant.k
+        res["cpu_us_per_tick"] = {"plant": cpu[0] * us, "ground": cpu[1] * us, "onboard": cpu[2] * us,
+                                  "logger": (flog.cpu_s if flog is not None else 0.0) * us}
     if out is not None:
         for n in ("plant", "onboard", "ground"):
             (out / f"{n}.json").write_text(json.dumps(res[n], indent=1))

@@ -2,6 +2,7 @@
 failsafes by fault injection through the link emulator, supervisor behaviour."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -180,3 +181,13 @@ def test_ctrl_c_stops_all_and_finishes_logs(tmp_path):
     assert is_indexed(out / "flight.mcap")
     for n in ("plant", "onboard", "ground"):
         assert (out / f"{n}.json").exists(), n
+
+
+def test_inproc_cpu_breakdown_accounts_for_each_node_and_the_logger(tmp_path):
+    res = run_inproc("hover", out=tmp_path / "cpu", duration=0.3, seed=2, cpu_breakdown=True)
+    cpu = res["cpu_us_per_tick"]
+    assert set(cpu) == {"plant", "ground", "onboard", "logger"}
+    assert all(v > 0 and math.isfinite(v) for v in cpu.values())
+    # the logger records inside the publishing nodes' pumps: its share is part of theirs
+    assert cpu["logger"] < cpu["plant"] + cpu["ground"] + cpu["onboard"]
+    assert "cpu_us_per_tick" not in run_inproc("hover", out=None, duration=0.05, seed=2)

@@ -9,7 +9,9 @@ In one run, on this machine, headless, scenario circle-exp (30 s by default):
 2. `rtf_zenoh_lockstep`: `geol1 sil --lockstep` over Zenoh (three OS processes). The plant's
    one-tick actuator delay lets plant and onboard compute concurrently (sim_plant/node.py), so
    this can exceed the strict bound; compute, not transport, is what limits it here.
-3. `rtf_inproc`: the same nodes in one process over the in-process bus, full MCAP logging.
+3. `rtf_inproc`: the same nodes in one process over the in-process bus, full MCAP logging
+   (`rtf_inproc_no_log` without; `inproc_cpu_us_per_tick`: each node's and the logger's
+   thread CPU per tick, from a 5 s run that measures it).
 4. real time: `geol1 sil` on the wall clock: the plant's 1 kHz deadline-miss ratio and period
    jitter p99 (the onboard follows the plant's IMU stream).
 """
@@ -146,6 +148,11 @@ def run(args: argparse.Namespace) -> int:
             r = run_inproc(args.scenario, out=None, duration=min(args.duration, 5.0), link="wifi", seed=1, log=False)
             res["rtf_inproc_no_log"] = r["rtf"]
             print(f"  RTF without logging {r['rtf']:.2f}", flush=True)
+            r = run_inproc(args.scenario, out=tmp / "inproc-cpu", duration=min(args.duration, 5.0), link="wifi",
+                           seed=1, cpu_breakdown=True)
+            res["inproc_cpu_us_per_tick"] = r["cpu_us_per_tick"]
+            print("  thread CPU per 1 ms tick (us, logging inside the publishing node's share): "
+                  + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_tick"].items()), flush=True)
         if "realtime" not in skip:
             print(f"bench sil: real time, three processes, {args.duration:.0f} s ...", flush=True)
             r = run_zenoh(args.scenario, out=tmp / "rt", duration=args.duration, lockstep=False, link="wifi",
