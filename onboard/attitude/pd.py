@@ -84,22 +84,24 @@ def step(s: PDState, meas: AttitudeMeas, ref: AttitudeRef, g: PDGains, J: np.nda
     return s, M, tel
 
 
-def step_fast(R, Omega, R_d, Omega_d, dOmega_d, k_R: float, k_Omega: float, J: tuple):
-    """Float-unrolled `step` for one vehicle: flat R, R_d (9 floats row-major), 3-float vectors,
-    J as 9 floats. Returns ((M1, M2, M3), ok); non-finite input -> ((0, 0, 0), False)."""
+def finite_fast(*vectors) -> bool:
+    """Every entry of the float sequences finite? (v * 0 is nan for nan/inf, 0 otherwise.)"""
     tot = 0.0
-    for q in (R, Omega, R_d, Omega_d, dOmega_d):
+    for q in vectors:
         for v in q:
             tot += v * 0.0
-    if tot != 0.0:
-        return (0.0, 0.0, 0.0), False
+    return tot == 0.0
+
+
+def errors_fast(R, Omega, R_d, Omega_d, dOmega_d) -> tuple:
+    """The float form of the attitude errors the geometric laws share, one vehicle: R, R_d 9
+    floats row-major, 3-float vectors. Returns (e_R, e_Omega, R^T R_d Omega_d, R^T R_d dOmega_d)
+    as 3-float tuples (eq:eRdef, eq:eOmdef)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     d00, d01, d02, d10, d11, d12, d20, d21, d22 = R_d
-    w0, w1, w2 = Omega
     od0, od1, od2 = Omega_d
     ad0, ad1, ad2 = dOmega_d
-    J00, J01, J02, J10, J11, J12, J20, J21, J22 = J
-    # E = R_d^T R; e_R = (E - E^T)^vee / 2 (eq:eRdef); R^T R_d = E^T
+    # E = R_d^T R; e_R = (E - E^T)^vee / 2; R^T R_d = E^T
     E00 = d00 * r00 + d10 * r10 + d20 * r20
     E01 = d00 * r01 + d10 * r11 + d20 * r21
     E02 = d00 * r02 + d10 * r12 + d20 * r22
@@ -109,23 +111,39 @@ def step_fast(R, Omega, R_d, Omega_d, dOmega_d, k_R: float, k_Omega: float, J: t
     E20 = d02 * r00 + d12 * r10 + d22 * r20
     E21 = d02 * r01 + d12 * r11 + d22 * r21
     E22 = d02 * r02 + d12 * r12 + d22 * r22
-    wd0 = E00 * od0 + E10 * od1 + E20 * od2
-    wd1 = E01 * od0 + E11 * od1 + E21 * od2
-    wd2 = E02 * od0 + E12 * od1 + E22 * od2
-    dd0 = E00 * ad0 + E10 * ad1 + E20 * ad2
-    dd1 = E01 * ad0 + E11 * ad1 + E21 * ad2
-    dd2 = E02 * ad0 + E12 * ad1 + E22 * ad2
-    mu0 = -k_R * 0.5 * (E21 - E12) - k_Omega * (w0 - wd0)  # eq:g_pd
-    mu1 = -k_R * 0.5 * (E02 - E20) - k_Omega * (w1 - wd1)
-    mu2 = -k_R * 0.5 * (E10 - E01) - k_Omega * (w2 - wd2)
+    wd = (E00 * od0 + E10 * od1 + E20 * od2, E01 * od0 + E11 * od1 + E21 * od2,
+          E02 * od0 + E12 * od1 + E22 * od2)
+    dd = (E00 * ad0 + E10 * ad1 + E20 * ad2, E01 * ad0 + E11 * ad1 + E21 * ad2,
+          E02 * ad0 + E12 * ad1 + E22 * ad2)
+    e_R = (0.5 * (E21 - E12), 0.5 * (E02 - E20), 0.5 * (E10 - E01))
+    return e_R, (Omega[0] - wd[0], Omega[1] - wd[1], Omega[2] - wd[2]), wd, dd
+
+
+def moment_fast(mu, Omega, wd, dd, J: tuple) -> tuple:
+    """eq:Mactual in floats: M = mu + Omega x J Omega - J (hat(Omega) wd - dd), with
+    wd = R^T R_d Omega_d, dd = R^T R_d dOmega_d (`errors_fast`); J 9 floats row-major."""
+    J00, J01, J02, J10, J11, J12, J20, J21, J22 = J
+    w0, w1, w2 = Omega
+    wd0, wd1, wd2 = wd
     jw0 = J00 * w0 + J01 * w1 + J02 * w2
     jw1 = J10 * w0 + J11 * w1 + J12 * w2
     jw2 = J20 * w0 + J21 * w1 + J22 * w2
-    g0 = w1 * wd2 - w2 * wd1 - dd0
-    g1 = w2 * wd0 - w0 * wd2 - dd1
-    g2 = w0 * wd1 - w1 * wd0 - dd2
-    return (  # eq:Mactual
-        mu0 + (w1 * jw2 - w2 * jw1) - (J00 * g0 + J01 * g1 + J02 * g2),
-        mu1 + (w2 * jw0 - w0 * jw2) - (J10 * g0 + J11 * g1 + J12 * g2),
-        mu2 + (w0 * jw1 - w1 * jw0) - (J20 * g0 + J21 * g1 + J22 * g2),
-    ), True
+    g0 = w1 * wd2 - w2 * wd1 - dd[0]
+    g1 = w2 * wd0 - w0 * wd2 - dd[1]
+    g2 = w0 * wd1 - w1 * wd0 - dd[2]
+    return (
+        mu[0] + (w1 * jw2 - w2 * jw1) - (J00 * g0 + J01 * g1 + J02 * g2),
+        mu[1] + (w2 * jw0 - w0 * jw2) - (J10 * g0 + J11 * g1 + J12 * g2),
+        mu[2] + (w0 * jw1 - w1 * jw0) - (J20 * g0 + J21 * g1 + J22 * g2),
+    )
+
+
+def step_fast(R, Omega, R_d, Omega_d, dOmega_d, k_R: float, k_Omega: float, J: tuple):
+    """Float-unrolled `step` for one vehicle: flat R, R_d (9 floats row-major), 3-float vectors,
+    J as 9 floats. Returns ((M1, M2, M3), ok); non-finite input -> ((0, 0, 0), False)."""
+    if not finite_fast(R, Omega, R_d, Omega_d, dOmega_d):
+        return (0.0, 0.0, 0.0), False
+    e_R, e_Om, wd, dd = errors_fast(R, Omega, R_d, Omega_d, dOmega_d)
+    mu = (-k_R * e_R[0] - k_Omega * e_Om[0], -k_R * e_R[1] - k_Omega * e_Om[1],  # eq:g_pd
+          -k_R * e_R[2] - k_Omega * e_Om[2])
+    return moment_fast(mu, Omega, wd, dd, J), True
