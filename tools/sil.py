@@ -68,6 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth-attitude", action="store_true", help="debug: onboard uses the true attitude")
     p.add_argument("--actuator-delay", type=int, default=1, help="lockstep: ticks from IMU sample to command (1)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--stall-timeout", type=float, default=120.0, metavar="S",
+                   help="Zenoh lockstep: stop when sim time has not advanced for S s of wall time (120; 0: never)")
 
 
 # --- in-process ------------------------------------------------------------------------------
@@ -247,12 +249,17 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
               duration: float | None = None, out: Path, lockstep: bool = True, truth_attitude: bool = False,
               actuator_delay: int = 1, progress: Any = None, stop: threading.Event | None = None,
               kill_after: tuple[str, float] | None = None, timeout: float | None = None,
-              gcs: str | None = None) -> dict:
+              gcs: str | None = None, stall_s: float | None = 120.0,
+              pause_after: tuple[str, float] | None = None) -> dict:
     """Start plant, onboard and ground as OS processes and supervise them.
 
     A process that exits non-zero (or dies) stops the run: the others get SIGTERM (then SIGKILL
-    after 1.5 s) and RuntimeError names the culprit with the tail of its log. `kill_after =
-    (name, wall_s)` (tests) SIGKILLs one process after that many seconds."""
+    after 1.5 s) and RuntimeError names the culprit with the tail of its log. In lockstep a
+    process that stops answering without exiting would hold the plant's clock for ever: when
+    the plant's sim time has not advanced for `stall_s` wall seconds (its progress lines, every
+    5 s of sim time; None: no watchdog) the run stops the same way, "lockstep stalled".
+    `kill_after = (name, wall_s)` (tests) SIGKILLs one process after that many seconds,
+    `pause_after` SIGSTOPs it."""
     from geol1.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -297,7 +304,9 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
             procs[n] = subprocess.Popen(cmds[n], stdout=logs[n], stderr=subprocess.STDOUT, env=env,
                                         start_new_session=True)
         last_p = 0.0
-        killed = False
+        killed = paused = False
+        sim_t, sim_t_since = None, 0.0  # the plant's last reported sim time, and since when (wall)
+        last_check = 0.0
         while True:
             if stop is not None and stop.is_set():
                 failure = "interrupted"
@@ -314,6 +323,19 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
             if kill_after is not None and not killed and el >= kill_after[1]:
                 procs[kill_after[0]].kill()
                 killed = True
+            if pause_after is not None and not paused and el >= pause_after[1]:
+                procs[pause_after[0]].send_signal(signal.SIGSTOP)
+                paused = True
+            if lockstep and stall_s and el - last_check > 1.0:
+                last_check = el
+                t_now = _progress_time(out / "plant.log")
+                if t_now != sim_t:
+                    sim_t, sim_t_since = t_now, el
+                elif el - sim_t_since > stall_s:
+                    at = "before its first progress line" if sim_t is None else f"at t = {sim_t:.0f} s"
+                    failure = (f"lockstep stalled: the plant's sim time has not advanced for {stall_s:.0f} s "
+                               f"of wall time ({at}); a process stopped answering")
+                    break
             if timeout is not None and el > timeout:
                 failure = f"timeout after {timeout:.0f} s"
                 break
@@ -549,7 +571,7 @@ def run(args: argparse.Namespace) -> int:
             res = run_zenoh(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
                             duration=args.duration, out=out, lockstep=lockstep,
                             truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
-                            progress=progress, stop=stop, gcs=args.gcs)
+                            progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None)
     except RuntimeError as exc:
         print(f"sil: {exc}", file=sys.stderr)
         return 1

@@ -191,3 +191,12 @@ def test_inproc_cpu_breakdown_accounts_for_each_node_and_the_logger(tmp_path):
     # the logger records inside the publishing nodes' pumps: its share is part of theirs
     assert cpu["logger"] < cpu["plant"] + cpu["ground"] + cpu["onboard"]
     assert "cpu_us_per_tick" not in run_inproc("hover", out=None, duration=0.05, seed=2)
+
+
+def test_supervisor_stops_a_stalled_lockstep(tmp_path):
+    """A process that stops answering without exiting (SIGSTOP) would hold the lockstep clock
+    for ever: the watchdog stops the run with a clear message and the logs closed."""
+    with pytest.raises(RuntimeError, match="lockstep stalled"):
+        run_zenoh("hover", out=tmp_path / "run", duration=120.0, lockstep=True, pause_after=("onboard", 8.0),
+                  stall_s=6.0, timeout=240)
+    assert is_indexed(tmp_path / "run" / "flight.mcap")
