@@ -196,24 +196,9 @@ def R_to_euler_zyx(R: Array) -> Array:
 
 
 def exp_fast(wx: float, wy: float, wz: float) -> np.ndarray:
-    """`exp` of one rotation vector given as three floats -> (3, 3) array (Rodrigues)."""
-    import math
-
-    th2 = wx * wx + wy * wy + wz * wz
-    if th2 < 1e-8:
-        a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
-        b = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
-    else:
-        th = math.sqrt(th2)
-        a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th2
-    return np.array(
-        [
-            [1.0 - b * (wy * wy + wz * wz), b * wx * wy - a * wz, b * wx * wz + a * wy],
-            [b * wx * wy + a * wz, 1.0 - b * (wx * wx + wz * wz), b * wy * wz - a * wx],
-            [b * wx * wz - a * wy, b * wy * wz + a * wx, 1.0 - b * (wx * wx + wy * wy)],
-        ]
-    )
+    """`exp` of one rotation vector given as three floats -> (3, 3) array (Rodrigues; the array
+    form of `exp_entries`)."""
+    return np.array(exp_entries(wx, wy, wz)).reshape(3, 3)
 
 
 def R_to_quat_fast(R: Array) -> tuple[float, float, float, float]:

@@ -58,18 +58,19 @@ def link_factory(profile_name: str | None, scenario: Any, seed: int):
 
 
 def open_process(
-    args: argparse.Namespace, process: str, scenario_name: str
+    args: argparse.Namespace, process: str, scenario_name: str, metadata: dict[str, str] | None = None
 ) -> tuple[ZenohBus, McapLogger | None, threading.Event, Path | None]:
-    """(bus, recorder or None, stop event, output directory or None) for one process."""
+    """(bus, recorder or None, stop event, output directory or None) for one process; `metadata`
+    is added to the log's (scenario, seed)."""
     zcfg = (zenoh_config(file=args.zenoh_config) if args.zenoh_config
             else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()))
     out = Path(args.out) if args.out else None
     rec = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        if not args.no_log:
+        if not getattr(args, "no_log", False):
             rec = McapLogger(out / f"{process}.mcap", poses=not getattr(args, "no_poses", False),
-                             metadata={"scenario": scenario_name, "seed": str(args.seed)})
+                             metadata={"scenario": scenario_name, "seed": str(args.seed), **(metadata or {})})
     bus = ZenohBus(args.vehicle_id, process, zcfg)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import threading
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -51,12 +50,10 @@ def make_backend(scenario, vehicle, navio2_file: str | None = None, sysfs_root: 
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import signal
     from pathlib import Path
 
     from geol1.onboard.node import OnboardNode, config_from_dict, link_factory, run_loop
-    from geol1.protocols.mcap_log import McapLogger
-    from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+    from geol1.protocols.shell import open_process
     from geol1.scenario import load_scenario
 
     if args.lockstep:
@@ -99,17 +96,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     _, links = link_factory(args.link, sc, args.seed)
     duration = 1e9 if args.duration is None or not math.isfinite(args.duration) else args.duration
-    zcfg = (zenoh_config(file=args.zenoh_config) if args.zenoh_config
-            else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()))
-    out = Path(args.out) if args.out else None
-    rec = None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        rec = McapLogger(out / "onboard.mcap", metadata={"scenario": sc.name, "hw": "navio2"})
-    bus = ZenohBus(args.vehicle_id, "onboard", zcfg)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    bus, rec, stop, out = open_process(args, "onboard", sc.name, metadata={"hw": "navio2"})
     node = OnboardNode(bus, cfg, sc.vehicle, lockstep=False, link=links, recorder=rec)
     node.backend = backend
     try:
