@@ -316,9 +316,16 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(2e-4)
         idle = 0
         plant_alive = _watch(bus, "plant")
+        wait = getattr(node.mocap_sub.sub, "wait", None) if args.lockstep else None
+        if wait is not None:
+            bus.waker()
         while not stop.is_set() and not node.done and plant_alive():
             if node.pump():
                 idle = 0
+            elif wait is not None:
+                # lockstep: park until the next mocap frame (zenoh's recv, GIL released), so the
+                # setpoint leaves as soon as its frame is here and the wait costs no CPU
+                wait()
             else:
                 idle += 1
                 if idle > 2:  # off the 1 kHz critical path: never spin

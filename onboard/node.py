@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -940,11 +941,14 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
         if node.pump():
             idle = 0
             node.stats.tick_start(time.perf_counter()) if not node.lockstep else None
+        elif node.lockstep:
+            # the plant's next IMU sample (or the ground's setpoint) is a transport hop away:
+            # poll, yielding the core at every miss to whatever delivers it (sim_plant/node.py)
+            os.sched_yield()
         else:
             idle += 1
-            # lockstep: spin a little (the plant answers within a transport round trip), then
-            # yield; real time: yield at once (the next IMU sample is ~1 ms away, and a spinning
+            # real time: nap at once (the next IMU sample is ~1 ms away, and a spinning
             # process steals the core the plant needs on a 2-core machine)
-            if idle > (200 if node.lockstep else 2):
+            if idle > 2:
                 time.sleep(5e-5)
     return 0

@@ -2,13 +2,15 @@
 
 The Zenoh session from the shared command-line flags (`--zenoh-config FILE`, else peer mode
 listening on `--listen` / 127.0.0.1 and connecting to `--connect`), the process's own MCAP log
-in `--out` (unless `--no-log`), and SIGINT/SIGTERM turned into a stop event the loop polls.
+in `--out` (unless `--no-log`), SIGINT/SIGTERM turned into a stop event the loop polls, and
+optionally SCHED_FIFO (`--rt-priority N`, what `geol1 sil` asks for in real time).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import threading
 import time
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from geol1.protocols.mcap_log import McapLogger
+from geol1.protocols.rt import policy, try_realtime
 from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
 
 
@@ -36,6 +39,9 @@ def add_process_arguments(
     p.add_argument("--no-log", action="store_true", help="no MCAP of this process (geol1 sil logs centrally)")
     p.add_argument("--no-poses", action="store_true",
                    help="no Foxglove pose channels in this process's MCAP (geol1 sil derives them when it merges the logs)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1-99 for this process and its zenoh threads (0: off, the default); "
+                        "needs root or CAP_SYS_NICE, else a message and the run goes on")
     g = p.add_argument_group("transport (Zenoh)")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
@@ -71,6 +77,13 @@ def open_process(
         if not getattr(args, "no_log", False):
             rec = McapLogger(out / f"{process}.mcap", poses=not getattr(args, "no_poses", False),
                              metadata={"scenario": scenario_name, "seed": str(args.seed), **(metadata or {})})
+    prio = int(getattr(args, "rt_priority", 0) or 0)
+    if prio:  # before zenoh.open: its runtime threads inherit the policy (protocols.rt)
+        if not 1 <= prio <= 99:
+            raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {prio}")
+        ok = try_realtime(prio)
+        print(f"{process}: SCHED_FIFO {prio}" if ok else
+              f"{process}: SCHED_FIFO {prio} refused (needs root or CAP_SYS_NICE); normal scheduling", flush=True)
     bus = ZenohBus(args.vehicle_id, process, zcfg)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -86,4 +99,6 @@ def close_process(bus: ZenohBus, rec: McapLogger | None, out: Path | None, proce
     if rec is not None:
         rec.close()
     if out is not None:
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        summary = {**summary, "scheduling": policy(), "cpus": cpus}
         (out / f"{process}.json").write_text(json.dumps(summary, indent=1))

@@ -25,6 +25,7 @@ import json
 import math
 import struct
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,8 @@ from geol1.protocols.link import LinkEmulator
 
 _T = struct.Struct("<d")
 DEFAULT_PORT = 7447
+WAKE_CHUNK = "_wake"  # key chunk of the local wake-up puts that stand in for a wildcard
+WAKE_S = 0.02  # a `ZenohSubscription.wait` returns at least this often (the waker thread)
 
 
 def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = ("tcp/127.0.0.1:0",),
@@ -77,6 +80,45 @@ class ZenohSubscription(Subscription):
         self._zsub = session.declare_subscriber(key_expr, handler)
         self._try_recv = self._zsub.try_recv
         self._direct = link is None  # no emulator: zenoh's channel already is the queue
+        self._session = session
+        self._ring = ring
+        self._held: Any = None  # a sample `wait` took from the channel, for the next poll
+        self.waiting = False
+        self._wake_key = key_expr.replace("**", WAKE_CHUNK).replace("*", WAKE_CHUNK)
+
+    def wait(self) -> None:
+        """Block until the transport holds a sample for this subscription (or `wake()`),
+        without using the CPU: zenoh's channel `recv()` releases the GIL and parks the thread
+        until its receive thread pushes a sample. The sample stays queued for the next `poll`.
+        The lockstep ground parks here between mocap frames (it is off the 1 kHz critical path;
+        the plant and onboard poll and yield instead: a parked thread's wake-up per frame
+        measured slower for them, RTF 2.2 vs 2.8). Only FIFO channels: on a latest-value
+        RingChannel(1) a wake-up could overwrite the sample, so it returns at once there.
+        `ZenohBus.waker` ends it at least every `WAKE_S` so signals and stop flags are seen."""
+        if self._held is not None or self._ring:  # (a wake-up would overwrite a RingChannel's sample)
+            return
+        self.waiting = True
+        try:
+            self._held = self._zsub.recv()
+        except Exception:  # closed session or handler
+            pass
+        finally:
+            self.waiting = False
+
+    def wake(self) -> None:
+        """Return a `wait` now: an empty sample, local to this session (no other process sees
+        it), which `poll` discards."""
+        try:
+            self._session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception:  # closed session
+            pass
+
+    def _next(self) -> Any:
+        s = self._held
+        if s is not None:
+            self._held = None
+            return s
+        return self._try_recv()
 
     def poll(self) -> Sample | None:
         if not self._direct:
@@ -84,10 +126,13 @@ class ZenohSubscription(Subscription):
         # fast path (the 1 kHz loops' receive): one try_recv, no generator, no lock. A FIFO
         # channel keeps order; a RingChannel(1) keeps the newest (its overwrites are not counted).
         try:
-            s = self._try_recv()
+            s = self._next()
         except Exception:  # closed session or handler
             return None
         if s is None:
+            return None
+        frame = s.payload.to_bytes()
+        if not frame:  # a wake-up (`wake`), not a frame
             return None
         t = self.clock()
         att = s.attachment
@@ -95,18 +140,19 @@ class ZenohSubscription(Subscription):
         if t_pub != t_pub:
             t_pub = t
         self.delays.add(t - t_pub)
-        return Sample(str(s.key_expr), s.payload.to_bytes(), t_pub, t)
+        return Sample(str(s.key_expr), frame, t_pub, t)
 
     def _pull(self) -> Iterator[tuple[str, bytes, float]]:
-        try_recv = self._zsub.try_recv
         while True:
             try:
-                s = try_recv()
+                s = self._next()
             except Exception:  # closed session or handler
                 return
             if s is None:
                 return
-            yield _unpack(s)
+            k, frame, t_pub = _unpack(s)
+            if frame:  # (an empty one is a wake-up)
+                yield k, frame, t_pub
 
     def close(self) -> None:
         super().close()
@@ -143,6 +189,24 @@ class ZenohBus(Bus):
         self._alive_lock = threading.Lock()
         self._closed = False
         self._token = self.session.liveliness().declare_token(self.alive_key)
+        self._waker: threading.Thread | None = None
+
+    def waker(self) -> None:
+        """Start (once) the thread that wakes this bus's waiting subscriptions every `WAKE_S`:
+        a thread parked in zenoh's `recv()` cannot run Python signal handlers, so SIGTERM, the
+        stop event and liveliness changes are seen within `WAKE_S` of happening."""
+        if self._waker is not None:
+            return
+
+        def loop() -> None:
+            while not self._closed:
+                time.sleep(WAKE_S)
+                for s in list(self._subs):
+                    if isinstance(s, ZenohSubscription) and s.waiting:
+                        s.wake()
+
+        self._waker = threading.Thread(target=loop, name="zenoh-waker", daemon=True)
+        self._waker.start()
 
     def publisher(self, key: str) -> Any:
         """The zenoh publisher of a key (declared on first use with the key's link class)."""

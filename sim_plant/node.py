@@ -32,6 +32,7 @@ one (SimPlant), else through the `Plant` protocol; both give the same frames (a 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from math import isfinite
 from typing import Any
@@ -290,14 +291,15 @@ def run(args: argparse.Namespace) -> int:
         print("plant: peers ready, starting", flush=True)
         next_progress = 5.0
         if args.lockstep:
-            idle = 0
+            # waiting for the onboard's actuator frame: poll and yield the core at every miss
+            # (sched_yield). The frame is a transport round trip away, and what must run to
+            # deliver it (zenoh's receive thread, the onboard) needs this core on a 2-core
+            # machine: yielding beat spinning (RTF 2.0 -> 2.8 here), napping in time.sleep and
+            # parking in zenoh's blocking recv (a wake-up per frame: 2.2) (tools/sil.py pins
+            # plant and onboard to different CPUs, which adds to it)
             while not stop.is_set() and not node.done:
-                if node.pump():
-                    idle = 0
-                else:
-                    idle += 1
-                    if idle > 200:
-                        time.sleep(2e-5)
+                if not node.pump():
+                    os.sched_yield()
                 if args.progress and node.k * DT >= next_progress:
                     print(f"plant: t = {node.k * DT:.0f} s", flush=True)
                     next_progress += 5.0

@@ -54,6 +54,9 @@ PAPER = {
 }
 
 
+RT_PRIORITY = 20  # SCHED_FIFO priority of the real-time plant and onboard loops (run_zenoh)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="hover", help="scenario name (hover, circle, circle-exp, step) or TOML file")
     p.add_argument("--controller", choices=("l1", "pd", "pid"), default=None, help="attitude law (default: scenario's)")
@@ -70,6 +73,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--stall-timeout", type=float, default=120.0, metavar="S",
                    help="Zenoh lockstep: stop when sim time has not advanced for S s of wall time (120; 0: never)")
+    p.add_argument("--no-pin", action="store_true",
+                   help="Zenoh lockstep: leave CPU placement to the OS (default on 2-3 CPUs: plant and onboard on different ones)")
+    p.add_argument("--rt-priority", type=int, default=RT_PRIORITY, metavar="N",
+                   help=f"Zenoh real time: SCHED_FIFO priority of the plant and onboard loops ({RT_PRIORITY}; 0: off; "
+                        "refused without root/CAP_SYS_NICE, the run goes on)")
 
 
 # --- in-process ------------------------------------------------------------------------------
@@ -250,7 +258,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
               actuator_delay: int = 1, progress: Any = None, stop: threading.Event | None = None,
               kill_after: tuple[str, float] | None = None, timeout: float | None = None,
               gcs: str | None = None, stall_s: float | None = 120.0,
-              pause_after: tuple[str, float] | None = None) -> dict:
+              pause_after: tuple[str, float] | None = None, pin: bool = True,
+              rt_priority: int = RT_PRIORITY) -> dict:
     """Start plant, onboard and ground as OS processes and supervise them.
 
     A process that exits non-zero (or dies) stops the run: the others get SIGTERM (then SIGKILL
@@ -259,7 +268,15 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     the plant's sim time has not advanced for `stall_s` wall seconds (its progress lines, every
     5 s of sim time; None: no watchdog) the run stops the same way, "lockstep stalled".
     `kill_after = (name, wall_s)` (tests) SIGKILLs one process after that many seconds,
-    `pause_after` SIGSTOPs it."""
+    `pause_after` SIGSTOPs it. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
+    child is pinned right after it starts, before it opens its session, so zenoh's threads
+    inherit it). Real time, `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that
+    priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
+    here on the 2-core machine, plant deadline misses 1.2 % -> 0.13 % and period jitter p99
+    ~890 -> ~63 us, the onboard's IMU-arrival misses 4.4 % -> 0.3 %; the ground and the
+    launcher's logger stay at normal priority. Pinning real-time FIFO loops measured worse (a
+    FIFO thread then cannot move to the idle CPU), polling FIFO loops in lockstep would starve
+    zenoh's threads, so each mode gets only its own measure."""
     from geol1.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -295,6 +312,10 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         "ground": _cmd("ground", [*common, "--connect", ep]),
     }
     procs: dict[str, subprocess.Popen] = {}
+    plan = cpu_plan(sorted(os.sched_getaffinity(0))) if lockstep and pin and hasattr(os, "sched_setaffinity") else {}
+    if rt_priority and not lockstep:
+        for n in ("plant", "onboard"):
+            cmds[n] += ["--rt-priority", str(int(rt_priority))]
     logs = {n: open(out / f"{n}.log", "w") for n in cmds}
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t_start = time.perf_counter()
@@ -303,6 +324,11 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         for n in ("plant", "onboard", "ground"):
             procs[n] = subprocess.Popen(cmds[n], stdout=logs[n], stderr=subprocess.STDOUT, env=env,
                                         start_new_session=True)
+            if n in plan:
+                try:
+                    os.sched_setaffinity(procs[n].pid, plan[n])
+                except OSError:  # (a process that already exited: the supervisor reports it)
+                    pass
         last_p = 0.0
         killed = paused = False
         sim_t, sim_t_since = None, 0.0  # the plant's last reported sim time, and since when (wall)
@@ -378,6 +404,20 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     res["rtf"] = res["plant"].get("rtf", 0.0)
     res["metrics_start"] = sc.section("ground").get("metrics_start", 0.0)
     return res
+
+
+def cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
+    """CPU sets for the SIL processes, given the CPUs this launcher may use.
+
+    The plant and the onboard are the two 1 kHz loops; in lockstep they hand a frame to each
+    other every tick and poll while they wait. On 2 or 3 CPUs the OS scheduler often stacks
+    them on one CPU, where each waits for the other's time slice; one CPU each (the ground,
+    at 125 Hz, beside the onboard on 2 CPUs, on its own on 3) measured RTF 2.2 -> 2.8 on this
+    2-core machine (both on one CPU: 1.2-1.7). With 4 or more CPUs there is room for every
+    thread and nothing is pinned; with 1 there is no choice."""
+    if not 2 <= len(cpus) <= 3:
+        return {}
+    return {"plant": {cpus[0]}, "onboard": {cpus[1]}, "ground": {cpus[-1]}}
 
 
 PROCESS_LOGS = ("plant", "ground", "onboard")
@@ -571,7 +611,8 @@ def run(args: argparse.Namespace) -> int:
             res = run_zenoh(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
                             duration=args.duration, out=out, lockstep=lockstep,
                             truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
-                            progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None)
+                            progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
+                            pin=not args.no_pin, rt_priority=args.rt_priority)
     except RuntimeError as exc:
         print(f"sil: {exc}", file=sys.stderr)
         return 1

@@ -298,3 +298,68 @@ def test_inproc_routes_follow_subscribe_and_close_in_subscription_order():
     b1.close()
     pub.publish(k, b"four")
     assert s1.drain() == [] and late.drain() == []
+
+
+def test_zenoh_wait_parks_until_a_frame_and_keeps_it_for_poll(zenoh_pair):
+    import threading
+
+    a, b = zenoh_pair
+    tx, rx = Node(a), Node(b)
+    sub = rx.subscribe("HEARTBEAT", "plant", latest=False)
+    assert wait_for(lambda: (tx.send("HEARTBEAT"), sub.poll() is not None)[1], 10.0, 0.02)
+    time.sleep(0.3)  # the probes still in flight
+    while sub.poll() is not None:
+        pass
+    done = threading.Event()
+
+    def waiter() -> None:
+        sub.sub.wait()
+        done.set()
+
+    th = threading.Thread(target=waiter)
+    th.start()
+    assert not done.wait(0.2)  # nothing sent: still parked
+    tx.send("HEARTBEAT", custom_mode=41)
+    assert done.wait(5.0)
+    th.join()
+    m = sub.poll()  # the frame that ended the wait is the next poll's, not lost
+    assert m is not None and m.custom_mode == 41
+    assert sub.poll() is None
+
+
+def test_zenoh_wake_ends_a_wait_without_a_frame_and_stays_in_its_session(zenoh_pair):
+    import threading
+
+    a, b = zenoh_pair
+    rx, other = Node(b), Node(a)
+    sub = rx.subscribe("HEARTBEAT", "plant", latest=False)
+    seen_elsewhere = other.subscribe("HEARTBEAT", "plant", latest=False)  # same key, other process
+    th = threading.Thread(target=sub.sub.wait)
+    th.start()
+    assert wait_for(lambda: sub.sub.waiting, 5.0, 0.001)
+    sub.sub.wake()
+    th.join(5.0)
+    assert not th.is_alive()
+    assert sub.poll() is None  # a wake-up is not a frame
+    assert sub.stats.malformed_total == 0
+    time.sleep(0.2)
+    assert seen_elsewhere.poll() is None  # session-local: no other process saw it
+
+
+def test_zenoh_waker_returns_a_parked_wait_within_its_period(zenoh_pair):
+    from geol1.protocols.zenoh_bus import WAKE_S
+
+    _, b = zenoh_pair
+    sub = Node(b).subscribe("HEARTBEAT", "plant", latest=False)
+    b.waker()
+    t0 = time.perf_counter()
+    sub.sub.wait()  # no frame ever comes: the waker ends it (signals get their chance)
+    assert time.perf_counter() - t0 < 50 * WAKE_S
+    assert sub.poll() is None
+
+
+def test_zenoh_wait_never_parks_on_a_latest_value_channel(zenoh_pair):
+    _, b = zenoh_pair
+    sub = Node(b).subscribe("HEARTBEAT", "plant", latest=True)
+    sub.sub.wait()  # a wake-up would overwrite a RingChannel's one sample: returns at once
+    assert not sub.sub.waiting

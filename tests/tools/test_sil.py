@@ -17,7 +17,7 @@ import pytest
 from geol1.protocols.link import LinkProfile
 from geol1.protocols.mcap_log import is_indexed, iter_records
 from geol1.scenario import SCENARIO_DIR
-from geol1.tools.sil import metrics, run_inproc, run_zenoh, summarize
+from geol1.tools.sil import cpu_plan, metrics, run_inproc, run_zenoh, summarize
 
 BLACKOUT = LinkProfile(name="blackout", loss_good=1.0)
 
@@ -83,6 +83,40 @@ def test_inproc_equals_zenoh_lockstep_with_ideal_link(tmp_path):
     for topic in a:
         assert a[topic] == b[topic], f"{topic} differs"
     assert len(a["geol1/quad0/onboard/HIL_ACTUATOR_CONTROLS"]) == 501
+    # the launcher placed the two 1 kHz loops on different CPUs (cpu_plan) when it had 2-3
+    cpus = {n: json.loads((tmp_path / "zenoh" / f"{n}.json").read_text())["cpus"] for n in ("plant", "onboard")}
+    if 2 <= len(os.sched_getaffinity(0)) <= 3:
+        assert len(cpus["plant"]) == len(cpus["onboard"]) == 1 and cpus["plant"] != cpus["onboard"]
+
+
+@pytest.mark.parametrize("n", range(1, 9))
+def test_cpu_plan_separates_the_two_1khz_loops_and_stays_within_the_cpus(n):
+    cpus = list(range(3, 3 + n))  # any CPU numbers, not only 0..n-1
+    plan = cpu_plan(cpus)
+    if not 2 <= n <= 3:
+        assert plan == {}  # one CPU: no choice; four or more: room for every thread
+        return
+    assert set(plan) == {"plant", "onboard", "ground"}
+    assert all(s and s <= set(cpus) for s in plan.values())
+    assert not plan["plant"] & plan["onboard"]
+    assert not plan["plant"] & plan["ground"]  # the plant owns its CPU
+
+
+def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
+    res = run_zenoh("hover", out=tmp_path / "rt", duration=1.5, lockstep=False, seed=3, timeout=120)
+    assert res["sim_time_s"] >= 1.5
+    probe = "import sys; from geol1.protocols.rt import try_realtime; sys.exit(0 if try_realtime(20) else 1)"
+    granted = subprocess.run([sys.executable, "-c", probe]).returncode == 0  # does this OS permit it?
+    for n in ("plant", "onboard"):
+        log = (tmp_path / "rt" / f"{n}.log").read_text()
+        assert f"{n}: SCHED_FIFO 20" in log  # granted, or "... refused ...": said either way
+        if granted:
+            assert res[n]["scheduling"] == "SCHED_FIFO:20"
+        assert res[n]["scheduling"] in ("SCHED_FIFO:20", "SCHED_OTHER")
+    assert res["ground"]["scheduling"] == "SCHED_OTHER"  # 125 Hz, beside the 1 kHz loops
+    assert len(res["plant"]["cpus"]) == len(os.sched_getaffinity(0))  # real time: not pinned
+    off = run_zenoh("hover", out=tmp_path / "off", duration=0.5, lockstep=False, seed=3, timeout=120, rt_priority=0)
+    assert off["plant"]["scheduling"] == "SCHED_OTHER"
 
 
 def _failsafe_scenario(tmp_path, **fs) -> Path:

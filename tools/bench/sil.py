@@ -12,8 +12,9 @@ In one run, on this machine, headless, scenario circle-exp (30 s by default):
 3. `rtf_inproc`: the same nodes in one process over the in-process bus, full MCAP logging
    (`rtf_inproc_no_log` without; `inproc_cpu_us_per_tick`: each node's and the logger's
    thread CPU per tick, from a 5 s run that measures it).
-4. real time: `geol1 sil` on the wall clock: the plant's 1 kHz deadline-miss ratio and period
-   jitter p99 (the onboard follows the plant's IMU stream).
+4. real time: `geol1 sil` on the wall clock (plant and onboard SCHED_FIFO when permitted, as
+   `geol1 sil` runs them): the plant's 1 kHz deadline-miss ratio and period jitter p99, and the
+   onboard's (its loop follows the plant's IMU stream: a miss is a gap > 2 ms between samples).
 """
 
 from __future__ import annotations
@@ -160,9 +161,16 @@ def run(args: argparse.Namespace) -> int:
             pl = r["plant"]
             res["realtime_deadline_miss_ratio"] = pl.get("deadline_miss_ratio", float("nan"))
             res["realtime_jitter_p99_us"] = pl.get("jitter_p99_us", float("nan"))
-            res["realtime_onboard_exec_p99_us"] = r["onboard"].get("exec_p99_us", float("nan"))
-            print(f"  deadline misses {100 * res['realtime_deadline_miss_ratio']:.2f} %, jitter p99 "
-                  f"{res['realtime_jitter_p99_us']:.0f} us", flush=True)
+            ob = r["onboard"]
+            res["realtime_onboard_exec_p99_us"] = ob.get("exec_p99_us", float("nan"))
+            res["realtime_onboard_deadline_miss_ratio"] = ob.get("deadline_miss_ratio", float("nan"))
+            res["realtime_onboard_jitter_p99_us"] = ob.get("jitter_p99_us", float("nan"))
+            res["realtime_scheduling"] = {n: r[n].get("scheduling", "?") for n in ("plant", "onboard", "ground")}
+            print(f"  plant: deadline misses {100 * res['realtime_deadline_miss_ratio']:.2f} %, jitter p99 "
+                  f"{res['realtime_jitter_p99_us']:.0f} us; onboard (IMU arrivals, a miss = a gap > 2 ms): "
+                  f"{100 * res['realtime_onboard_deadline_miss_ratio']:.2f} %, jitter p99 "
+                  f"{res['realtime_onboard_jitter_p99_us']:.0f} us; scheduling "
+                  + ", ".join(f"{n} {v}" for n, v in res["realtime_scheduling"].items()), flush=True)
     print(json.dumps(res, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
