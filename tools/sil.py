@@ -87,16 +87,25 @@ class FlightLog:
     """The run's MCAP: every frame crossing the bus, recorded off the control path.
 
     Attached to the bus as one more subscriber of ``geol1/**`` (in the launcher's own process for
-    a real-time `--bus zenoh` run, so logging costs the flight processes nothing; synchronously
-    for `--bus inproc`; a lockstep Zenoh run merges the processes' own logs instead,
-    `merge_process_logs`). Log time = publish time (sim time) in lockstep, the wall clock otherwise; frames
+    a real-time `--bus zenoh` run, so logging costs the flight processes nothing; for `--bus
+    inproc` the callback runs inside the publishing node's pump, and with `writer="process"`
+    (run_inproc's default) it only hands the frame to a forked writer process
+    (`protocols.log_writer`: the same `McapLogger.record`, on the other core); a lockstep Zenoh
+    run merges the processes' own logs instead, `merge_process_logs`). Log time = publish time (sim time) in lockstep, the wall clock otherwise; frames
     published with a negative time (the start-up handshake's heartbeats) are not flight data
     and are skipped."""
 
-    def __init__(self, path: Path, meta: dict, lockstep: bool) -> None:
+    def __init__(self, path: Path, meta: dict, lockstep: bool, writer: str = "inline") -> None:
+        from geol1.protocols import log_writer
         from geol1.protocols.mcap_log import McapLogger
 
-        self.log = McapLogger(path, metadata=meta)
+        if writer not in ("inline", "process"):
+            raise ValueError(f"FlightLog writer must be 'inline' or 'process', got {writer!r}")
+        if writer == "process" and not (lockstep and log_writer.available()):
+            writer = "inline"  # (wall-clock stamps are taken where the frame arrives; no fork)
+        self.writer = writer
+        self.log = (log_writer.McapWriterProcess(path, metadata=meta) if writer == "process"
+                    else McapLogger(path, metadata=meta))
         self.lockstep = lockstep
         self.count = 0
         self.timed = False  # run_inproc(cpu_breakdown=True): thread CPU spent recording, in cpu_s
@@ -119,19 +128,25 @@ class FlightLog:
 
     def close(self) -> None:
         self.log.close()
+        if self.writer == "process":
+            self.cpu_s += self.log.cpu_s  # the writer's own CPU, on the other core
 
 
 def run_inproc(scenario: str, *, controller: str | None = None, link: str | None = None, seed: int = 0,
                duration: float | None = None, out: Path | None = None, truth_attitude: bool = False,
                actuator_delay: int = 1, progress: Any = None, faults: Any = None,
-               stop: threading.Event | None = None, log: bool = True, cpu_breakdown: bool = False) -> dict:
+               stop: threading.Event | None = None, log: bool = True, cpu_breakdown: bool = False,
+               log_writer: str = "process") -> dict:
     """Fly one scenario in this process (lockstep, in-process bus); returns the per-process summaries.
 
     `faults(t, nodes)` (tests) is called once per tick with the sim time and the node dict, to
     inject faults (e.g. close a bus, change a link profile). `cpu_breakdown` (`geol1 bench sil`):
     also measure the thread CPU time of each node's pumps and of the logger, in us per tick, as
-    ``res["cpu_us_per_tick"]`` (the logger records synchronously inside the publishing node's
-    pump, so its share is also inside that node's figure)."""
+    ``res["cpu_us_per_tick"]`` ("logger": the writer process's CPU plus the hand-over inside
+    the publishing nodes' pumps, which is also in their figures; with `log_writer="inline"` the
+    whole logging is inside them). `log_writer`: "process" (default: `FlightLog` hands frames
+    to a forked writer, `protocols.log_writer`, so the log is written on another core) or
+    "inline" (`McapLogger` in this thread). The wall time (and RTF) includes closing the log."""
     from geol1.ground.node import GroundNode
     from geol1.ground.node import config_from_dict as ground_cfg
     from geol1.onboard.node import PEER_BITS, OnboardNode, link_factory
@@ -155,7 +170,7 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     net = InProcNetwork()
     flog = None
     if log and out is not None:
-        flog = FlightLog(out / "flight.mcap", meta, lockstep=True)
+        flog = FlightLog(out / "flight.mcap", meta, lockstep=True, writer=log_writer)
         flog.attach(net.bus("quad0", "logger"))
     b_onboard = net.bus("quad0", "onboard")
     b_ground = net.bus("quad0", "ground")
@@ -203,9 +218,9 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
                 progress(plant.k * DT, dur, time.perf_counter() - t0)
                 next_p += 5.0
     finally:
-        wall = time.perf_counter() - t0
         if flog is not None:
             flog.close()
+        wall = time.perf_counter() - t0
     res = {"plant": plant.summary(), "onboard": onboard.summary(), "ground": ground.summary(),
            "wall_time_s": wall, "sim_time_s": plant.k * DT, "link": prof.name, "bus": "inproc",
            "controller": ocfg.controller, "scenario": sc.name, "metrics_start": gcfg.metrics_start}
