@@ -570,8 +570,7 @@ class SilBackend:
 
     def _send(self, u: list[float], tick: int, armed: bool) -> None:
         us = max(tick, 0) * 1000
-        msg = self._Act(us, u + _Z12, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
-        frame = self.node.codec.encode(msg)
+        frame = self.node.codec.encode_fields(self._Act, us, u + _Z12, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0)
         t_pub = us * 1e-6
         self.node.bus.publish(self.key, frame, t_pub)
         if self.rec is not None:

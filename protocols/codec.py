@@ -435,23 +435,52 @@ def frame_fields(frame: Any) -> tuple[str, dict[str, Any], int, int] | None:
     return MSG_IDS[msg_id].msgname, d, frame[5], frame[6]
 
 
+def _frame(cls: type, payload: bytes, seq: int, sysid: int, compid: int) -> tuple[bytes, bytes, int]:
+    """(unsigned MAVLink 2 frame, truncated payload, CRC) of one packed full-length payload."""
+    # MAVLink 2 trailing-zero truncation, as pymavlink's loop: strip zeros but keep one byte
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    mid = cls.id  # (the class's: a field of that name shadows it on instances, HIL_SENSOR.id)
+    body = _HDR.pack(253, len(payload), 0, 0, seq, sysid, compid, mid & 0xFFFF, mid >> 16) + payload
+    crc = _crc16(_EXTRA[cls.crc_extra], _crc16(body[1:]))
+    return body + crc.to_bytes(2, "little"), payload, crc
+
+
 def _encode_fast(msg: Any, seq: int, sysid: int, compid: int) -> bytes:
     """pymavlink's `msg.pack(mav)` for an unsigned MAVLink 2 frame, incl. its side effects on
     `msg` (`_payload`, `_header`, `_msgbuf`, `_crc`)."""
-    cls = type(msg)  # not msg.id: a field of that name shadows it (HIL_SENSOR.id)
-    payload = _fast(cls.id)[1](msg)
-    # MAVLink 2 trailing-zero truncation, as pymavlink's loop: strip zeros but keep one byte
-    payload = payload.rstrip(b"\x00") or payload[:1]
-    plen = len(payload)
-    mid = cls.id
-    body = _HDR.pack(253, plen, 0, 0, seq, sysid, compid, mid & 0xFFFF, mid >> 16) + payload
-    crc = _crc16(_EXTRA[cls.crc_extra], _crc16(body[1:]))
-    frame = body + crc.to_bytes(2, "little")
+    cls = type(msg)
+    frame, payload, crc = _frame(cls, _fast(cls.id)[1](msg), seq, sysid, compid)
     msg._payload = payload
-    msg._header = _H(mid, 0, 0, plen, seq, sysid, compid)
+    msg._header = _H(cls.id, 0, 0, len(payload), seq, sysid, compid)
     msg._msgbuf = bytearray(frame)
     msg._crc = crc
     return frame
+
+
+_VALUES: dict[int, Any] = {}
+
+
+def _values_packer(cls: type) -> Any:
+    """payload(*values) -> full-length payload bytes, the values in the constructor's (XML)
+    order, as `_compile_msg`'s payload(cls(*values)); None for classes with char fields (their
+    constructors keep raw bytes beside the decoded text)."""
+    f = _VALUES.get(cls.id)
+    if f is None:
+        if "char" in cls.fieldtypes:
+            f = False
+        else:
+            arg = {name: f"a{i}" for i, name in enumerate(cls.fieldnames)}
+            n_by_name = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+            args = []
+            for name in cls.ordered_fieldnames:  # wire order; arrays element by element
+                L = n_by_name[name]
+                args += [f"{arg[name]}[{j}]" for j in range(L)] if L else [arg[name]]
+            src = f"def payload({', '.join(arg[n] for n in cls.fieldnames)}):\n    return pack({', '.join(args)})\n"
+            ns = {"pack": cls.unpacker.pack}
+            exec(compile(src, f"<geol1 fast values {cls.msgname}>", "exec"), ns)
+            f = ns["payload"]
+        _VALUES[cls.id] = f
+    return f or None
 
 
 # ---- codec --------------------------------------------------------------------------------
@@ -552,6 +581,20 @@ class Codec:
             # here so receivers can count gaps (MAVLink 2 seq, mod 256)
             self._mav.seq = (self._mav.seq + 1) % 256
             return frame
+
+    def encode_fields(self, cls: type, *values: Any) -> bytes:
+        """`encode(cls(*values))` (values in the constructor's order) without building the
+        message object: the same frame, for the 1 kHz publishers (~3 us less per frame here).
+        Signed messages, signing codecs and classes with char fields take `encode`."""
+        pv = _values_packer(cls) if self._fast and not self.signing and MSG_IDS.get(cls.id) is cls else None
+        if pv is None:
+            return self.encode(cls(*values))
+        payload = pv(*values)
+        with self._lock:
+            mav = self._mav
+            frame = _frame(cls, payload, mav.seq, mav.srcSystem, mav.srcComponent)[0]
+            mav.seq = (mav.seq + 1) % 256
+        return frame
 
     def pack(self, name: str, /, **values: Any) -> bytes:
         """`encode(message(name, **values))`."""

@@ -105,7 +105,13 @@ class PlantNode:
 
     # --- publications ---
     def _pub(self, name: str, msg: Any, t: float) -> None:
-        frame = self.node.codec.encode(msg)
+        self._send(name, self.node.codec.encode(msg), t)
+
+    def _pub_fields(self, name: str, cls: type, t: float, *values: Any) -> None:
+        """`_pub(name, cls(*values), t)` without the message object (Codec.encode_fields)."""
+        self._send(name, self.node.codec.encode_fields(cls, *values), t)
+
+    def _send(self, name: str, frame: bytes, t: float) -> None:
         key = self._keys[name]
         self.bus.publish(key, frame, t)
         if self.rec is not None:
@@ -135,22 +141,23 @@ class PlantNode:
         moc, imus = self._samples()
         if imus:  # first: the onboard's tick waits for it (lockstep: the critical path)
             s = imus[-1]
-            self._pub("HIL_SENSOR", M.MAVLink_hil_sensor_message(
-                k * 1000, s[4], s[5], s[6], s[1], s[2], s[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s[7]), 0x3F, 0), t)
+            self._pub_fields("HIL_SENSOR", M.MAVLink_hil_sensor_message, t,
+                             k * 1000, s[4], s[5], s[6], s[1], s[2], s[3], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s[7]),
+                             0x3F, 0)
         if moc:
             e = moc[-1]
             self._mocap_last = (int(round(e[0] * 1e6)), list(e[4:8]), e[1], e[2], e[3])
         if k % MOCAP_EVERY == 0:
             us, q, x0, x1, x2 = self._mocap_last
-            self._pub("ATT_POS_MOCAP", M.MAVLink_att_pos_mocap_message(us, q, x0, x1, x2, _ZERO21), t)
+            self._pub_fields("ATT_POS_MOCAP", M.MAVLink_att_pos_mocap_message, t, us, q, x0, x1, x2, _ZERO21)
         if k % self.truth_every == 0:
             x, v, a, R, Om = self._truth()
-            self._pub("LOCAL_POSITION_NED", M.MAVLink_local_position_ned_message(k, x[0], x[1], x[2], v[0], v[1], v[2]),
-                      t)
-            self._pub("HIL_STATE_QUATERNION", M.MAVLink_hil_state_quaternion_message(
-                k * 1000, list(quat_from_entries(*R)), Om[0], Om[1], Om[2], 0, 0,
-                int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
-                _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3)), t)
+            self._pub_fields("LOCAL_POSITION_NED", M.MAVLink_local_position_ned_message, t,
+                             k, x[0], x[1], x[2], v[0], v[1], v[2])
+            self._pub_fields("HIL_STATE_QUATERNION", M.MAVLink_hil_state_quaternion_message, t,
+                             k * 1000, quat_from_entries(*R), Om[0], Om[1], Om[2], 0, 0,
+                             int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
+                             _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3))
         if k % 1000 == 0:
             self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(13, 0, 0, 0, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second

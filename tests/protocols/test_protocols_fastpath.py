@@ -346,3 +346,23 @@ def test_the_sil_messages_take_the_fast_paths():
     finally:
         sys.setprofile(None)
     assert hits == []
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_encode_fields_gives_the_frames_of_encode_for_every_message(cls):
+    """`Codec.encode_fields(cls, *values)` (no message object) == `encode(cls(*values))`, the
+    sequence numbers advancing alike; classes with char fields and signing codecs take encode."""
+    a, b = Codec(7, 3), Codec(7, 3)
+    for i in range(12):
+        z = 1.0 if i == 0 else 0.3
+        m = random_msg(cls, random.Random(cls.id * 100 + i), zeros=z)
+        values = [getattr(m, f) for f in cls.fieldnames]
+        if "char" in cls.fieldtypes:  # (constructors keep the raw bytes of char fields)
+            values = [getattr(m, f"_{f}_raw", getattr(m, f)) for f in cls.fieldnames]
+        assert a.encode_fields(cls, *values) == b.encode(cls(*values))
+    key = SigningKey(bytes(range(32)), 1)
+    s1, s2 = Codec(7, 3, key=key), Codec(7, 3, key=key)
+    m = random_msg(cls, random.Random(cls.id), special=False)
+    values = [getattr(m, f"_{f}_raw", getattr(m, f)) for f in cls.fieldnames]
+    f1, f2 = s1.encode_fields(cls, *values), s2.encode(cls(*values))
+    assert (f1[2] & 1, len(f1)) == (f2[2] & 1, len(f2))  # signed exactly where encode signs
