@@ -230,11 +230,37 @@ class InProcNetwork:
         self._routes: dict[str, tuple[tuple[Subscription, Callable[[Sample], None] | None], ...]] = {}
         self._tokens: dict[str, InProcBus] = {}
         self._watchers: list[tuple[InProcBus, str, Callable[[str, bool], None] | None]] = []
+        self._taps: list[tuple[str, Callable[[str, bytes, float], None]]] = []
+        self._tap_routes: dict[str, tuple[Callable[[str, bytes, float], None], ...]] = {}
 
     def bus(self, vehicle: str, process: str) -> InProcBus:
         return InProcBus(self, vehicle, process)
 
+    def tap(self, key_expr: str, fn: Callable[[str, bytes, float], None]) -> Callable[[], None]:
+        """`fn(key, frame, t_pub)` for every frame published on this network whose key matches
+        `key_expr`, in publish order, before its subscribers get it: a recorder's path without
+        a `Sample` or a clock read per frame (`tools.sil.FlightLog`; a zenoh recorder
+        subscribes instead). Returns the function that removes the tap."""
+        entry = (key_expr, fn)
+        self._taps = [*self._taps, entry]
+        self._tap_routes = {}
+
+        def remove() -> None:
+            self._taps = [t for t in self._taps if t is not entry]
+            self._tap_routes = {}
+
+        return remove
+
     def _deliver(self, key: str, frame: bytes, t_pub: float) -> None:
+        if self._taps:
+            taps = self._tap_routes.get(key)
+            if taps is None:
+                taps = tuple(fn for expr, fn in self._taps if keys.intersects(expr, key))
+                if len(self._tap_routes) >= 4096:
+                    self._tap_routes = {}
+                self._tap_routes[key] = taps
+            for fn in taps:
+                fn(key, frame, t_pub)
         route = self._routes.get(key)
         if route is None:
             route = tuple((sub, cb) for _, sub, cb in self._subs if keys.intersects(sub.key_expr, key))

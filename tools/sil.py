@@ -112,18 +112,25 @@ class FlightLog:
         self.cpu_s = 0.0
 
     def on_sample(self, s: Any) -> None:
-        if not (s.t_pub >= 0.0):
+        self.on_frame(s.key, s.frame, s.t_pub)
+
+    def on_frame(self, key: str, frame: bytes, t_pub: float) -> None:
+        """Record one frame (an in-process network's tap calls this directly: no Sample)."""
+        if not (t_pub >= 0.0):
             return
-        pub = int(round(s.t_pub * 1e9))
+        pub = int(round(t_pub * 1e9))
         if self.timed:
             c = time.thread_time()
-            self.log.record(s.key, s.frame, pub if self.lockstep else None, pub)
+            self.log.record(key, frame, pub if self.lockstep else None, pub)
             self.cpu_s += time.thread_time() - c
         else:
-            self.log.record(s.key, s.frame, pub if self.lockstep else None, pub)
+            self.log.record(key, frame, pub if self.lockstep else None, pub)
         self.count += 1
 
     def attach(self, bus: Any) -> Any:
+        net = getattr(bus, "net", None)
+        if net is not None and hasattr(net, "tap"):  # in-process: the network's tap
+            return net.tap("geol1/**", self.on_frame)
         return bus.subscribe("geol1/**", callback=self.on_sample)
 
     def close(self) -> None:

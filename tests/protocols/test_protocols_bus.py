@@ -363,3 +363,19 @@ def test_zenoh_wait_never_parks_on_a_latest_value_channel(zenoh_pair):
     sub = Node(b).subscribe("HEARTBEAT", "plant", latest=True)
     sub.sub.wait()  # a wake-up would overwrite a RingChannel's one sample: returns at once
     assert not sub.sub.waiting
+
+
+def test_inproc_tap_sees_every_matching_frame_in_publish_order_before_subscribers():
+    net = InProcNetwork(SimClock())
+    a, b = net.bus("quad0", "plant"), net.bus("quad0", "onboard")
+    seen, order = [], []
+    sub = b.subscribe("geol1/quad0/plant/*", latest=False, callback=lambda s: order.append(("sub", s.key)))
+    remove = net.tap("geol1/quad0/plant/**", lambda k, f, t: (seen.append((k, f, t)), order.append(("tap", k))))
+    frames = [(f"geol1/quad0/{p}/M{i % 3}", bytes([i]), i * 1e-3) for i, p in enumerate(["plant", "onboard"] * 5)]
+    for k, f, t in frames:
+        (a if "/plant/" in k else b).publish(k, f, t)
+    assert seen == [x for x in frames if "/plant/" in x[0]]  # only matching keys, in publish order
+    assert order[:2] == [("tap", frames[0][0]), ("sub", frames[0][0])]  # the tap first
+    remove()
+    a.publish("geol1/quad0/plant/M0", b"x", 1.0)
+    assert len(seen) == 5 and sub is not None
