@@ -17,19 +17,18 @@ This module is pure (no I/O): the interface and the sample type.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One IMU reading. t: sample time (s, the backend clock); gyro rad/s, accel m/s^2 (body FRD),
     each 3 floats (a tuple on the 1 kHz SIL path, an array from other callers).
 
     `tick` is the sample's integer 1 kHz tick when the backend has one (SIL: the plant's tick;
-    hardware: a running counter), used for lockstep bookkeeping and logs.
+    hardware: a running counter), used for lockstep bookkeeping and logs. Immutable (a
+    NamedTuple rather than a frozen dataclass: one is made per 1 kHz tick, at a third of the cost).
     """
 
     t: float

@@ -23,6 +23,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from geol1.config import positive
 
@@ -111,8 +112,10 @@ class Event:
         return f"{self.kind}: {self.src.name} -> {self.dst.name} ({self.reason})"
 
 
-@dataclass(frozen=True)
-class SmState:
+class SmState(NamedTuple):
+    """The machine's state: immutable like the frozen dataclasses (a NamedTuple: one is made
+    every 1 kHz tick, at a third of a frozen dataclass's construction cost)."""
+
     state: State = State.DISARMED
     since: float = 0.0  # s, time of the last transition
     last_setpoint: float = -math.inf  # s
