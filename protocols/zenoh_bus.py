@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 import threading
 import time
@@ -85,6 +86,8 @@ class ZenohSubscription(Subscription):
         self._held: Any = None  # a sample `wait` took from the channel, for the next poll
         self.waiting = False
         self._wake_key = key_expr.replace("**", WAKE_CHUNK).replace("*", WAKE_CHUNK)
+        # marks this subscription's own wake-ups: an empty frame from a peer stays a (malformed) frame
+        self._wake_token = os.urandom(16)
 
     def wait(self) -> None:
         """Block until the transport holds a sample for this subscription (or `wake()`),
@@ -106,10 +109,11 @@ class ZenohSubscription(Subscription):
             self.waiting = False
 
     def wake(self) -> None:
-        """Return a `wait` now: an empty sample, local to this session (no other process sees
-        it), which `poll` discards."""
+        """Return a `wait` now: an empty sample with this subscription's token as attachment,
+        local to this session (no other process sees it), which `poll` discards."""
         try:
-            self._session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._session.put(self._wake_key, b"", attachment=self._wake_token,
+                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
         except Exception:  # closed session
             pass
 
@@ -132,10 +136,10 @@ class ZenohSubscription(Subscription):
         if s is None:
             return None
         frame = s.payload.to_bytes()
-        if not frame:  # a wake-up (`wake`), not a frame
+        att = s.attachment
+        if not frame and att is not None and att.to_bytes() == self._wake_token:  # a `wake`, not a frame
             return None
         t = self.clock()
-        att = s.attachment
         t_pub = _T.unpack(att.to_bytes())[0] if att is not None and len(att) == 8 else t
         if t_pub != t_pub:
             t_pub = t
@@ -150,9 +154,11 @@ class ZenohSubscription(Subscription):
                 return
             if s is None:
                 return
-            k, frame, t_pub = _unpack(s)
-            if frame:  # (an empty one is a wake-up)
-                yield k, frame, t_pub
+            if not s.payload.to_bytes():
+                att = s.attachment
+                if att is not None and att.to_bytes() == self._wake_token:  # a `wake`, not a frame
+                    continue
+            yield _unpack(s)
 
     def close(self) -> None:
         super().close()

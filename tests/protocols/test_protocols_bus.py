@@ -344,6 +344,8 @@ def test_zenoh_wake_ends_a_wait_without_a_frame_and_stays_in_its_session(zenoh_p
     assert sub.stats.malformed_total == 0
     time.sleep(0.2)
     assert seen_elsewhere.poll() is None  # session-local: no other process saw it
+    other.bus.publish("geol1/quad0/plant/HEARTBEAT", b"")  # an empty frame from a peer is not one
+    assert wait_for(lambda: (sub.poll(), sub.stats.malformed_total == 1)[1], 5.0, 0.01)
 
 
 def test_zenoh_waker_returns_a_parked_wait_within_its_period(zenoh_pair):
