@@ -10,6 +10,8 @@ Notation follows the paper (Appendix A): `hat(x) @ y == cross(x, y)`, `vee(hat(x
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 Array = np.ndarray
@@ -212,10 +214,14 @@ def quat_from_entries(
     r20: float, r21: float, r22: float,
 ) -> tuple[float, float, float, float]:
     """`R_to_quat` in plain floats from the nine entries of R (row-major), for float hot paths."""
-    import math
-
     tr = r00 + r11 + r22
-    k = max(range(4), key=(tr, r00, r11, r22).__getitem__)
+    k, big = 0, tr  # the first largest of (tr, r00, r11, r22): Shepperd's best-conditioned branch
+    if r00 > big:
+        k, big = 1, r00
+    if r11 > big:
+        k, big = 2, r11
+    if r22 > big:
+        k = 3
     if k == 0:
         s = math.sqrt(max(1.0 + tr, 1e-300)) * 2.0
         q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
