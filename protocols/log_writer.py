@@ -96,6 +96,14 @@ class McapWriterProcess:
         if len(buf) >= self.batch_bytes:
             self._send()
 
+    def record_at(self, key: str, frame: bytes, t_s: float) -> None:
+        """`record` stamped with sim time `t_s` (s) as log and publish time; a negative (or NaN)
+        time marks a frame that is not flight data (start-up handshakes): skipped. The shape of
+        an in-process network's tap, so a lockstep recorder needs no wrapper per frame."""
+        if t_s >= 0.0:
+            ns = int(round(t_s * 1e9))
+            self.record(key, frame, ns, ns)
+
     def _send(self) -> None:
         view = memoryview(self._buf)
         try:

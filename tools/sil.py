@@ -107,7 +107,6 @@ class FlightLog:
         self.log = (log_writer.McapWriterProcess(path, metadata=meta) if writer == "process"
                     else McapLogger(path, metadata=meta))
         self.lockstep = lockstep
-        self.count = 0
         self.timed = False  # run_inproc(cpu_breakdown=True): thread CPU spent recording, in cpu_s
         self.cpu_s = 0.0
 
@@ -125,12 +124,12 @@ class FlightLog:
             self.cpu_s += time.thread_time() - c
         else:
             self.log.record(key, frame, pub if self.lockstep else None, pub)
-        self.count += 1
 
     def attach(self, bus: Any) -> Any:
         net = getattr(bus, "net", None)
         if net is not None and hasattr(net, "tap"):  # in-process: the network's tap
-            return net.tap("geol1/**", self.on_frame)
+            direct = self.lockstep and not self.timed and hasattr(self.log, "record_at")
+            return net.tap("geol1/**", self.log.record_at if direct else self.on_frame)
         return bus.subscribe("geol1/**", callback=self.on_sample)
 
     def close(self) -> None:
@@ -178,6 +177,7 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     flog = None
     if log and out is not None:
         flog = FlightLog(out / "flight.mcap", meta, lockstep=True, writer=log_writer)
+        flog.timed = cpu_breakdown  # (before attach: it picks the tap's function)
         flog.attach(net.bus("quad0", "logger"))
     b_onboard = net.bus("quad0", "onboard")
     b_ground = net.bus("quad0", "ground")
@@ -192,8 +192,6 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     n_end = plant.n_end
     cpu = [0.0, 0.0, 0.0]
     tt = time.thread_time
-    if flog is not None:
-        flog.timed = cpu_breakdown
     t0 = time.perf_counter()
     next_p = 5.0
     last_k = -1
