@@ -640,6 +640,10 @@ class OnboardNode:
         self.sp_sub = emulated("GEOL1_THRUST_SETPOINT", True)
         self.mocap_sub = emulated("ATT_POS_MOCAP", True)
         self.cmd_sub = emulated("COMMAND_LONG", False)
+        # the links' fixed delay in ticks: no ground frame is due sooner after it was sent
+        self.lookahead_ticks = min((lk.profile.delay_ms for lk in self.links), default=0.0) * 1e-3 / DT
+        self.ground_held_ticks = 0  # lockstep ticks that had to wait for the ground's frames
+        self._held_tick = -1
         self.gcs_cmd_sub = self.node.subscribe("COMMAND_LONG", "gcs", latest=False)
         self.truth_sub = self.node.subscribe("HIL_STATE_QUATERNION", "plant", latest=False) if truth_attitude else None
         self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False)
@@ -686,9 +690,17 @@ class OnboardNode:
         self.bus.publish(self.bus.key("HEARTBEAT"), frame, -1.0)  # negative: before the run (not flight data)
 
     def _ground_ready(self, k: int) -> bool:
+        """Lockstep: may tick k run, as far as the ground's frames go? At tick k the emulators
+        deliver what is due by (k - 1/2) ms, and no frame is delivered sooner than the links'
+        fixed delay after it was sent (`lookahead_ticks`: LinkProfile.delay_ms, a floor of the
+        model), so every frame the ground published up to (k - 1/2) ms - lookahead must have
+        reached this process; later ones cannot be due yet (conservative parallel simulation's
+        lookahead, Chandy & Misra). With the ideal link that is the ground's last tick before k;
+        with `wifi` (1 ms) the one before that, so the onboard no longer waits for a setpoint
+        the ground is still computing. The same frames are due at every tick either way."""
         if not self.lockstep or not self.ground_alive:
             return True
-        j_last = ((k - 1) // self.GROUND_PERIOD) * self.GROUND_PERIOD
+        j_last = math.floor((k - 0.5 - self.lookahead_ticks) / self.GROUND_PERIOD + 1e-9) * self.GROUND_PERIOD
         if j_last < 0:
             return True
         return self.tracker.complete_t >= j_last * DT - 1e-7
@@ -707,6 +719,9 @@ class OnboardNode:
             for s in (self.sp_sub, self.mocap_sub, self.cmd_sub):
                 s.sub._service()  # pull what the transport holds into the emulators (tracker sees it)
             if not self._ground_ready(k):
+                if self._held_tick != k:  # lockstep diagnostics: ticks that waited for the ground
+                    self._held_tick = k
+                    self.ground_held_ticks += 1
                 return False
         truth = None
         if self.truth_sub is not None:
@@ -812,6 +827,7 @@ class OnboardNode:
             "state": self.core.sm.state.name,
             "link_dropped_ground_to_onboard": self.link_dropped(),
             "estimator_rejected": 0 if self.core.x_est is None else self.core.x_est.n_rejected,
+            "ground_held_ticks": self.ground_held_ticks,
             **self.stats.summary(),
         }
 

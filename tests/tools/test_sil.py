@@ -75,6 +75,36 @@ def test_lockstep_rerun_is_identical_and_seed_matters(tmp_path):
     assert a["geol1/quad0/plant/HIL_SENSOR"] != c["geol1/quad0/plant/HIL_SENSOR"]
 
 
+def test_inproc_equals_zenoh_lockstep_with_the_wifi_link_and_its_lookahead(tmp_path):
+    """With a link whose fixed delay is 1 ms the onboard waits only for the ground frames that
+    could be due (OnboardNode._ground_ready's lookahead): the frames are still the in-process
+    run's, loss, jitter and all."""
+    run_inproc("hover", out=tmp_path / "inproc", duration=1.0, link="wifi", seed=6)
+    res = run_zenoh("hover", out=tmp_path / "zenoh", duration=1.0, link="wifi", seed=6, lockstep=True, timeout=240)
+    a, b = payloads(tmp_path / "inproc"), payloads(tmp_path / "zenoh")
+    assert set(a) == set(b)
+    for topic in a:
+        assert a[topic] == b[topic], f"{topic} differs"
+    assert len(a["geol1/quad0/ground/GEOL1_THRUST_SETPOINT"]) >= 100
+    assert 0 <= res["onboard"]["ground_held_ticks"] <= 1000
+
+
+def test_lookahead_is_the_links_fixed_delay_in_ticks():
+    from geol1.onboard.node import OnboardNode, config_from_dict, link_factory
+    from geol1.protocols.bus import InProcNetwork
+    from geol1.scenario import load_scenario
+
+    sc = load_scenario("hover")
+    for name, ticks in (("ideal", 0.0), ("wifi", 1.0), ("wifi-congested", 3.0)):
+        node = OnboardNode(InProcNetwork().bus("quad0", "onboard"), config_from_dict(sc.section("onboard")),
+                           sc.vehicle, lockstep=True, link=link_factory(name, sc, 0)[1])
+        assert node.lookahead_ticks == pytest.approx(ticks)
+        # the ground ticks (every 8) a tick k needs: ideal k - 1/2, wifi k - 3/2, congested k - 7/2
+        node.tracker.complete_t = 7.99e-3  # every ground frame up to tick 7 has arrived, tick 8's not
+        need8 = [k for k in range(9, 20) if not node._ground_ready(k)]
+        assert need8 == list(range(9 + int(ticks), 20))
+
+
 def test_inproc_equals_zenoh_lockstep_with_ideal_link(tmp_path):
     run_inproc("hover", out=tmp_path / "inproc", duration=0.5, link="ideal", seed=5)
     run_zenoh("hover", out=tmp_path / "zenoh", duration=0.5, link="ideal", seed=5, lockstep=True, timeout=240)
