@@ -10,8 +10,9 @@ In one run, on this machine, headless, scenario circle-exp (30 s by default):
    one-tick actuator delay lets plant and onboard compute concurrently (sim_plant/node.py), so
    this can exceed the strict bound; compute, not transport, is what limits it here.
 3. `rtf_inproc`: the same nodes in one process over the in-process bus, full MCAP logging
-   (`rtf_inproc_no_log` without; `inproc_cpu_us_per_tick`: each node's and the logger's
-   thread CPU per tick, from a 5 s run that measures it).
+   (written by a forked writer process, `protocols.log_writer`; `rtf_inproc_no_log` without;
+   `inproc_cpu_us_per_tick`: each node's thread CPU and the writer's CPU per tick, from a 5 s
+   run that measures it).
 4. real time: `geol1 sil` on the wall clock (plant and onboard SCHED_FIFO when permitted, as
    `geol1 sil` runs them): the plant's 1 kHz deadline-miss ratio and period jitter p99, and the
    onboard's (its loop follows the plant's IMU stream: a miss is a gap > 2 ms between samples).
@@ -152,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             r = run_inproc(args.scenario, out=tmp / "inproc-cpu", duration=min(args.duration, 5.0), link="wifi",
                            seed=1, cpu_breakdown=True)
             res["inproc_cpu_us_per_tick"] = r["cpu_us_per_tick"]
-            print("  thread CPU per 1 ms tick (us, logging inside the publishing node's share): "
+            print("  CPU per 1 ms tick (us; logger = the writer process, the hand-over is in the nodes' share): "
                   + ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_us_per_tick"].items()), flush=True)
         if "realtime" not in skip:
             print(f"bench sil: real time, three processes, {args.duration:.0f} s ...", flush=True)
