@@ -119,13 +119,24 @@ def ping_pong(n: int) -> dict:
             "transport_rtt_us_max": float(r.max()), "round_trips": int(r.size)}
 
 
+def host_speed_ms() -> float:
+    """A fixed pure-Python workload (best of 5, ms): how fast this machine runs Python *now*.
+    A shared VM's figure swings (here 3.9-6.4 ms within a minute), and every figure of this
+    benchmark with it; printed at the start and the end so a reader can tell a loaded run."""
+    import timeit
+
+    return min(timeit.repeat("sum(i * i for i in range(100000))", number=10, repeat=5)) * 100.0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.pong:
         return _pong(args.pong)
     from geol1.tools.sil import run_inproc, run_zenoh
 
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
-    res: dict = {"scenario": args.scenario, "duration_s": args.duration}
+    res: dict = {"scenario": args.scenario, "duration_s": args.duration, "host_speed_ms_start": host_speed_ms()}
+    print(f"bench sil: host speed {res['host_speed_ms_start']:.1f} ms (a fixed Python workload; lower is faster)",
+          flush=True)
     print(f"bench sil: ping-pong ({args.pings} round trips) ...", flush=True)
     res.update(ping_pong(args.pings))
     res["rtf_bound"] = 1000.0 / res["transport_rtt_us_p50"]
@@ -172,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{100 * res['realtime_onboard_deadline_miss_ratio']:.2f} %, jitter p99 "
                   f"{res['realtime_onboard_jitter_p99_us']:.0f} us; scheduling "
                   + ", ".join(f"{n} {v}" for n, v in res["realtime_scheduling"].items()), flush=True)
+    res["host_speed_ms_end"] = host_speed_ms()
+    print(f"bench sil: host speed at the end {res['host_speed_ms_end']:.1f} ms", flush=True)
     print(json.dumps(res, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
