@@ -158,19 +158,30 @@ class GroundNode:
 
     # --- publishing ---
     def _pub_ctl(self, msg: Any, t: float) -> None:
+        self._ctl(msg.msgname, lambda: self.ctl_codec.encode(msg), t)
+
+    def _pub_ctl_fields(self, cls: type, t: float, *values: Any) -> None:
+        """`_pub_ctl(cls(*values), t)` without the message object (Codec.encode_fields)."""
+        self._ctl(cls.msgname, lambda: self.ctl_codec.encode_fields(cls, *values), t)
+
+    def _ctl(self, name: str, encode: Any, t: float) -> None:
         # consecutive header sequence numbers on the onboard-bound stream (pymavlink's counter;
-        # Codec.encode packs without advancing it)
+        # the codec packs without advancing it): the onboard's ArrivalTracker counts on them
         self.ctl_codec._mav.seq = self.seq
-        frame = self.ctl_codec.encode(msg)
+        frame = encode()
         self.seq = (self.seq + 1) % 256
-        key = self.keys[msg.msgname]
-        t_pub = t if self.lockstep else None
-        self.bus.publish(key, frame, t_pub)
+        key = self.keys[name]
+        self.bus.publish(key, frame, t if self.lockstep else None)
         self._record(key, frame, t)
 
     def _pub_tel(self, msg: Any, t: float) -> None:
-        frame = self.node.codec.encode(msg)
-        key = self.keys[msg.msgname]
+        self._tel(msg.msgname, self.node.codec.encode(msg), t)
+
+    def _pub_tel_fields(self, cls: type, t: float, *values: Any) -> None:
+        self._tel(cls.msgname, self.node.codec.encode_fields(cls, *values), t)
+
+    def _tel(self, name: str, frame: bytes, t: float) -> None:
+        key = self.keys[name]
         self.bus.publish(key, frame, t if self.lockstep else None)
         self._record(key, frame, t)
 
@@ -231,9 +242,9 @@ class GroundNode:
             self.ps = pf.state_from(self.pos.position_init(meas, self.gains))
         self.ps, sp = pf.step(self.ps, x, v, ref, self.pc, self.cfg.period * DT)
         xd, vd, ad = ref.x_d, ref.v_d, ref.a_d
-        self._pub_tel(M.MAVLink_position_target_local_ned_message(
-            j, 1, 0, xd[0], xd[1], xd[2], vd[0], vd[1], vd[2], ad[0], ad[1], ad[2], ref.psi, ref.psi_dot), t)
-        self._pub_tel(M.MAVLink_local_position_ned_message(j, x[0], x[1], x[2], v[0], v[1], v[2]), t)
+        self._pub_tel_fields(M.MAVLink_position_target_local_ned_message, t,
+                             j, 1, 0, xd[0], xd[1], xd[2], vd[0], vd[1], vd[2], ad[0], ad[1], ad[2], ref.psi, ref.psi_dot)
+        self._pub_tel_fields(M.MAVLink_local_position_ned_message, t, j, x[0], x[1], x[2], v[0], v[1], v[2])
         if not self.onboard_alive:
             return
         if self.cfg.arm_at >= 0 and not self.armed_sent and t >= self.cfg.arm_at:
@@ -244,15 +255,15 @@ class GroundNode:
             self.land_sent = True
         if self.cfg.forward_mocap and self.last_mocap is not None:
             us, q, xm = self.last_mocap
-            self._pub_ctl(M.MAVLink_att_pos_mocap_message(us, q, xm[0], xm[1], xm[2], _ZERO21), t)
+            self._pub_ctl_fields(M.MAVLink_att_pos_mocap_message, t, us, q, xm[0], xm[1], xm[2], _ZERO21)
         F, Om, dOm = sp.F, sp.Omega_d, sp.dOmega_d
         if not isfinite(F[0] + F[1] + F[2] + Om[0] + Om[1] + Om[2] + dOm[0] + dOm[1] + dOm[2]) and not all(
                 isfinite(a) for a in (*F, *Om, *dOm)):
             self.events.append(f"{t:.3f} non-finite setpoint not sent")
             return
-        self._pub_ctl(M.MAVLink_geol1_thrust_setpoint_message(
-            j * 1000, self.sp_seq, list(F), sp.psi, list(Om), [_clip4(a) for a in dOm],
-            list(quat_from_entries(*sp.R_d)), 1, 1), t)
+        self._pub_ctl_fields(M.MAVLink_geol1_thrust_setpoint_message, t,
+                             j * 1000, self.sp_seq, F, sp.psi, Om, [_clip4(a) for a in dOm],
+                             quat_from_entries(*sp.R_d), 1, 1)
         self.sp_seq += 1
 
     def link_dropped(self) -> int:

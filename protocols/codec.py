@@ -603,6 +603,15 @@ class Codec:
     # -- parsing --
     def decode(self, frame: bytes | bytearray | memoryview, stats: RxStats | None = None) -> Any:
         """Decode one frame; on any problem return None and count the reason (never raises)."""
+        if self._fast and type(frame) is bytes:  # the good unsigned frame of a compiled message:
+            n = len(frame)  # `classify`'s own fast path, inline (anything else takes classify)
+            if n >= 12 and frame[0] == 0xFD and not frame[2] and n == 12 + frame[1]:
+                f = _FAST.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+                if f is not None:
+                    buf = bytearray(frame)
+                    msg = f[0](buf, n, buf[1], buf[4], buf[5], buf[6])
+                    if msg is not None and (not self.validate or check_values(msg) is None):
+                        return msg
         msg, reason, detail = self.classify(frame)
         if msg is None:
             self.stats.count(reason, detail)
