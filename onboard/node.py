@@ -541,6 +541,14 @@ class NodeClock:
 # --- the SIL backend ------------------------------------------------------------------------------
 
 
+def _frac(x: float, T_max: float) -> float:
+    """A rotor thrust as the command fraction of T_max in [0, 1] (non-finite: 0)."""
+    if x != x or x in (math.inf, -math.inf):
+        return 0.0
+    u = x / T_max
+    return 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+
+
 class SilBackend:
     """`Backend` over the bus: HIL_SENSOR in (FIFO: every sample), HIL_ACTUATOR_CONTROLS out."""
 
@@ -578,8 +586,8 @@ class SilBackend:
 
     def write_thrusts(self, T: tuple[float, float, float, float], tick: int = -1) -> None:
         Tm = self.vehicle.T_max
-        u = [min(max(x / Tm, 0.0), 1.0) if math.isfinite(x) else 0.0 for x in T]
-        self._send(u, tick, True)
+        T0, T1, T2, T3 = T
+        self._send([_frac(T0, Tm), _frac(T1, Tm), _frac(T2, Tm), _frac(T3, Tm)], tick, True)
 
     def motors_safe(self, tick: int = -1) -> None:
         self._send([0.0, 0.0, 0.0, 0.0], tick, False)
