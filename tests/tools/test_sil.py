@@ -264,3 +264,21 @@ def test_supervisor_stops_a_stalled_lockstep(tmp_path):
         run_zenoh("hover", out=tmp_path / "run", duration=120.0, lockstep=True, pause_after=("onboard", 8.0),
                   stall_s=6.0, timeout=240)
     assert is_indexed(tmp_path / "run" / "flight.mcap")
+
+
+def test_bench_sil_writes_the_keys_the_acceptance_reads(tmp_path):
+    """`geol1 bench sil --json` (tiny: 0.5 s runs, 2 repeats, no real-time part): the figures are
+    there, finite and consistent (medians of the runs it lists); no speed is asserted."""
+    out = tmp_path / "b.json"
+    p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "bench", "sil", "--duration", "0.5", "--pings", "50",
+                        "--repeat", "2", "--skip", "realtime", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    d = json.loads(out.read_text())
+    for k in ("transport_rtt_us_p50", "rtf_bound", "rtf_zenoh_lockstep", "rtf_inproc", "rtf_inproc_no_log"):
+        assert math.isfinite(d[k]) and d[k] > 0, k
+    assert len(d["rtf_zenoh_lockstep_runs"]) == len(d["rtf_inproc_runs"]) == len(d["transport_rtt_us_p50_runs"]) == 2
+    assert d["rtf_inproc"] == pytest.approx(sum(d["rtf_inproc_runs"]) / 2)  # the median of two
+    assert d["rtf_bound"] == pytest.approx(1000.0 / d["transport_rtt_us_p50"])
+    assert d["rtf_zenoh_share_of_bound"] == pytest.approx(d["rtf_zenoh_lockstep"] / d["rtf_bound"])
+    assert set(d["inproc_cpu_us_per_tick"]) == {"plant", "ground", "onboard", "logger"}

@@ -1,6 +1,9 @@
 """`geol1 bench sil [--json FILE]`: lockstep SIL speed against the transport's own bound.
 
-In one run, on this machine, headless, scenario circle-exp (30 s by default):
+In one run, on this machine, headless, scenario circle-exp (30 s by default). Parts 1-2 run as
+`--repeat` (3) ping-pong + lockstep pairs and part 3's logged run `--repeat` times; the JSON
+gives the medians under the documented keys and every run under `*_runs` (this shared host's
+speed swings by tens of percent within a minute: one sample is a poor estimate):
 
 1. transport: a bare two-process Zenoh ping-pong (a HIL_SENSOR-sized frame each way, both sides
    busy-polling `Subscription.poll()` over `ZenohBus`, the same receive path the nodes use);
@@ -33,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE", help="write the results as JSON")
     parser.add_argument("--scenario", default="circle-exp")
     parser.add_argument("--duration", type=float, default=30.0, help="s of sim time per SIL run (30)")
-    parser.add_argument("--pings", type=int, default=3000, help="ping-pong round trips (3000)")
+    parser.add_argument("--pings", type=int, default=3000, help="ping-pong round trips per repeat (3000)")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="ping-pong + Zenoh lockstep pairs and in-process runs; medians reported (3)")
     parser.add_argument("--skip", default="", help="comma list of parts to skip: zenoh,inproc,realtime")
     parser.add_argument("--pong", default=None, help=argparse.SUPPRESS)
 
@@ -119,6 +124,12 @@ def ping_pong(n: int) -> dict:
             "transport_rtt_us_max": float(r.max()), "round_trips": int(r.size)}
 
 
+def _median(xs: list[float]) -> float:
+    ys = sorted(xs)
+    m = len(ys) // 2
+    return ys[m] if len(ys) % 2 else 0.5 * (ys[m - 1] + ys[m])
+
+
 def host_speed_ms() -> float:
     """A fixed pure-Python workload (best of 5, ms): how fast this machine runs Python *now*.
     A shared VM's figure swings (here 3.9-6.4 ms within a minute), and every figure of this
@@ -137,27 +148,47 @@ def run(args: argparse.Namespace) -> int:
     res: dict = {"scenario": args.scenario, "duration_s": args.duration, "host_speed_ms_start": host_speed_ms()}
     print(f"bench sil: host speed {res['host_speed_ms_start']:.1f} ms (a fixed Python workload; lower is faster)",
           flush=True)
-    print(f"bench sil: ping-pong ({args.pings} round trips) ...", flush=True)
-    res.update(ping_pong(args.pings))
-    res["rtf_bound"] = 1000.0 / res["transport_rtt_us_p50"]
-    print(f"  RTT p50 {res['transport_rtt_us_p50']:.0f} us, p99 {res['transport_rtt_us_p99']:.0f} us "
-          f"-> strict-lockstep bound {res['rtf_bound']:.2f}", flush=True)
+    n = max(1, int(args.repeat))
+    rtts, zen, inp = [], [], []
     with tempfile.TemporaryDirectory(prefix="geol1-bench-sil-") as tmp:
         tmp = Path(tmp)
-        if "zenoh" not in skip:
-            print(f"bench sil: zenoh lockstep, three processes, {args.duration:.0f} s ...", flush=True)
-            r = run_zenoh(args.scenario, out=tmp / "zenoh", duration=args.duration, lockstep=True, link="wifi",
+        for i in range(n):  # the bound and the lockstep side by side, n times: this host's speed swings
+            print(f"bench sil: ping-pong ({args.pings} round trips) [{i + 1}/{n}] ...", flush=True)
+            pp = ping_pong(args.pings)
+            rtts.append(pp)
+            print(f"  RTT p50 {pp['transport_rtt_us_p50']:.0f} us, p99 {pp['transport_rtt_us_p99']:.0f} us "
+                  f"-> strict-lockstep bound {1000.0 / pp['transport_rtt_us_p50']:.2f}", flush=True)
+            if "zenoh" in skip:
+                continue
+            print(f"bench sil: zenoh lockstep, three processes, {args.duration:.0f} s [{i + 1}/{n}] ...", flush=True)
+            r = run_zenoh(args.scenario, out=tmp / f"zenoh{i}", duration=args.duration, lockstep=True, link="wifi",
                           seed=1, timeout=600)
-            res["rtf_zenoh_lockstep"] = r["rtf"]
-            res["zenoh_onboard_exec_p50_us"] = r["onboard"].get("exec_p50_us", 0.0)
-            res["zenoh_onboard_exec_p99_us"] = r["onboard"].get("exec_p99_us", 0.0)
-            res["rtf_zenoh_share_of_bound"] = r["rtf"] / res["rtf_bound"]
-            print(f"  RTF {r['rtf']:.2f} ({100 * res['rtf_zenoh_share_of_bound']:.0f} % of the bound)", flush=True)
-        if "inproc" not in skip:
-            print(f"bench sil: in-process, {args.duration:.0f} s, full MCAP logging ...", flush=True)
-            r = run_inproc(args.scenario, out=tmp / "inproc", duration=args.duration, link="wifi", seed=1)
-            res["rtf_inproc"] = r["rtf"]
+            zen.append(r)
             print(f"  RTF {r['rtf']:.2f}", flush=True)
+        p50s = [x["transport_rtt_us_p50"] for x in rtts]
+        res.update(min(rtts, key=lambda d: abs(d["transport_rtt_us_p50"] - _median(p50s))))  # its p99, max
+        res["transport_rtt_us_p50"], res["transport_rtt_us_p50_runs"] = _median(p50s), p50s
+        res["rtf_bound"] = 1000.0 / res["transport_rtt_us_p50"]
+        print(f"  median RTT p50 {res['transport_rtt_us_p50']:.0f} us -> bound {res['rtf_bound']:.2f}", flush=True)
+        if zen:
+            res["rtf_zenoh_lockstep"] = _median([r["rtf"] for r in zen])
+            res["rtf_zenoh_lockstep_runs"] = [r["rtf"] for r in zen]
+            mid = min(zen, key=lambda r: abs(r["rtf"] - res["rtf_zenoh_lockstep"]))
+            res["zenoh_onboard_exec_p50_us"] = mid["onboard"].get("exec_p50_us", 0.0)
+            res["zenoh_onboard_exec_p99_us"] = mid["onboard"].get("exec_p99_us", 0.0)
+            res["zenoh_onboard_ground_held_ticks"] = mid["onboard"].get("ground_held_ticks", -1)
+            res["rtf_zenoh_share_of_bound"] = res["rtf_zenoh_lockstep"] / res["rtf_bound"]
+            print(f"  median lockstep RTF {res['rtf_zenoh_lockstep']:.2f} "
+                  f"({100 * res['rtf_zenoh_share_of_bound']:.0f} % of the bound)", flush=True)
+        if "inproc" not in skip:
+            for i in range(n):
+                print(f"bench sil: in-process, {args.duration:.0f} s, full MCAP logging [{i + 1}/{n}] ...", flush=True)
+                r = run_inproc(args.scenario, out=tmp / f"inproc{i}", duration=args.duration, link="wifi", seed=1)
+                inp.append(r["rtf"])
+                print(f"  RTF {r['rtf']:.2f}", flush=True)
+            res["rtf_inproc"] = _median(inp)
+            res["rtf_inproc_runs"] = inp
+            print(f"  median RTF {res['rtf_inproc']:.2f}", flush=True)
             r = run_inproc(args.scenario, out=None, duration=min(args.duration, 5.0), link="wifi", seed=1, log=False)
             res["rtf_inproc_no_log"] = r["rtf"]
             print(f"  RTF without logging {r['rtf']:.2f}", flush=True)
