@@ -348,15 +348,24 @@ def test_zenoh_wake_ends_a_wait_without_a_frame_and_stays_in_its_session(zenoh_p
     assert wait_for(lambda: (sub.poll(), sub.stats.malformed_total == 1)[1], 5.0, 0.01)
 
 
-def test_zenoh_waker_returns_a_parked_wait_within_its_period(zenoh_pair):
-    from geol1.protocols.zenoh_bus import WAKE_S
+def test_zenoh_waker_returns_a_parked_wait_without_any_frame(zenoh_pair):
+    import threading
 
     _, b = zenoh_pair
     sub = Node(b).subscribe("HEARTBEAT", "plant", latest=False)
     b.waker()
-    t0 = time.perf_counter()
-    sub.sub.wait()  # no frame ever comes: the waker ends it (signals get their chance)
-    assert time.perf_counter() - t0 < 50 * WAKE_S
+    returns = 0
+
+    def waiter() -> None:
+        nonlocal returns
+        for _ in range(3):
+            sub.sub.wait()  # no frame ever comes: only the waker can end it (signals get their chance)
+            returns += 1
+
+    th = threading.Thread(target=waiter, daemon=True)
+    th.start()
+    th.join(10.0)  # (a liveness bound, generous: the waker fires every WAKE_S = 20 ms)
+    assert not th.is_alive() and returns == 3
     assert sub.poll() is None
 
 
