@@ -546,6 +546,11 @@ def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
     s["deadline_miss_ratio"] = float(rt.get("deadline_miss_ratio", ob.get("deadline_miss_ratio", 0.0)) if not lockstep else 0.0)
     s["loop_jitter_p99_us"] = float(rt.get("jitter_p99_us", 0.0)) if not lockstep else 0.0
     s["onboard_exec_p99_us"] = ob.get("exec_p99_us", 0.0)
+    if not lockstep:  # the onboard's IMU-arrival figures and who got real-time scheduling
+        s["onboard_deadline_miss_ratio"] = float(ob.get("deadline_miss_ratio", 0.0))
+        s["onboard_jitter_p99_us"] = float(ob.get("jitter_p99_us", 0.0))
+    s["scheduling"] = {n: r.get("scheduling", "") for n, r in (("plant", pl), ("onboard", ob), ("ground", gr))
+                       if r.get("scheduling")}
     s["link_dropped"] = int(ob.get("link_dropped_ground_to_onboard", 0)) + int(gr.get("link_dropped_onboard_to_ground", 0))
     s["failsafe_events"] = len(ob.get("failsafe_events", [])) + sum(1 for e in gr.get("events", []) if "lost" in e)
     s["events"] = ob.get("events", []) + [f"ground: {e}" for e in gr.get("events", [])]
@@ -572,8 +577,11 @@ def table(s: dict) -> str:
         f"link dropped {s['link_dropped']}; failsafe events {s['failsafe_events']}; final state {s['final_state']}",
     ]
     if not s["lockstep"]:
+        sched = s.get("scheduling", {})
         lines.append(f"  real time: deadline misses {100 * s['deadline_miss_ratio']:.2f} %, "
-                     f"1 kHz jitter p99 {s['loop_jitter_p99_us']:.0f} us")
+                     f"1 kHz jitter p99 {s['loop_jitter_p99_us']:.0f} us (plant {sched.get('plant', '?')}); "
+                     f"onboard IMU gaps > 2 ms {100 * s.get('onboard_deadline_miss_ratio', 0.0):.2f} % "
+                     f"({sched.get('onboard', '?')})")
         if s["deadline_miss_ratio"] > 0.05:
             lines.append("  this machine did not keep up with 1 kHz in real time (busy CPU?): the flight above is "
                          "not representative; --lockstep gives the same flight at whatever speed the CPU allows")
