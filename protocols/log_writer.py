@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 import signal
 import struct
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -59,12 +60,13 @@ class McapWriterProcess:
         self._closed = False
         r, w = os.pipe()
         res_r, res_w = os.pipe()
-        try:
-            import fcntl
+        if sys.platform.startswith("linux"):
+            try:
+                import fcntl
 
-            fcntl.fcntl(w, 1031, 1 << 20)  # F_SETPIPE_SZ: 1 MiB in flight (Linux; best effort)
-        except (ImportError, OSError):
-            pass
+                fcntl.fcntl(w, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)  # 1 MiB in flight (best effort)
+            except OSError:
+                pass
         pid = os.fork()
         if pid == 0:  # the child: never returns into the caller's code
             code = 1
