@@ -74,7 +74,7 @@ def _priority(name: str) -> Any:
 
 class ZenohSubscription(Subscription):
     def __init__(self, session: zenoh.Session, key_expr: str, *, latest: bool,
-                 link: LinkEmulator | None, clock: Clock, capacity: int) -> None:
+                 link: LinkEmulator | None, clock: Clock, capacity: int, wake_token: bytes | None = None) -> None:
         super().__init__(key_expr, latest=latest, link=link, clock=clock)
         ring = latest and link is None  # with a link, loss/latest must act after the emulator
         handler = zenoh.handlers.RingChannel(1) if ring else zenoh.handlers.FifoChannel(capacity)
@@ -86,8 +86,9 @@ class ZenohSubscription(Subscription):
         self._held: Any = None  # a sample `wait` took from the channel, for the next poll
         self.waiting = False
         self._wake_key = key_expr.replace("**", WAKE_CHUNK).replace("*", WAKE_CHUNK)
-        # marks this subscription's own wake-ups: an empty frame from a peer stays a (malformed) frame
-        self._wake_token = os.urandom(16)
+        # marks this session's wake-ups (shared by its subscriptions: another one on the same key
+        # discards them too); an empty frame from a peer stays a (malformed) frame
+        self._wake_token = wake_token if wake_token is not None else os.urandom(16)
 
     def wait(self) -> None:
         """Block until the transport holds a sample for this subscription (or `wake()`),
@@ -109,7 +110,7 @@ class ZenohSubscription(Subscription):
             self.waiting = False
 
     def wake(self) -> None:
-        """Return a `wait` now: an empty sample with this subscription's token as attachment,
+        """Return a `wait` now: an empty sample with the session's wake token as attachment,
         local to this session (no other process sees it), which `poll` discards."""
         try:
             self._session.put(self._wake_key, b"", attachment=self._wake_token,
@@ -196,6 +197,7 @@ class ZenohBus(Bus):
         self._closed = False
         self._token = self.session.liveliness().declare_token(self.alive_key)
         self._waker: threading.Thread | None = None
+        self._wake_token = os.urandom(16)  # see ZenohSubscription.wake
 
     def waker(self) -> None:
         """Start (once) the thread that wakes this bus's waiting subscriptions every `WAKE_S`:
@@ -254,7 +256,7 @@ class ZenohBus(Bus):
             self._subs.append(sub)
             return sub
         sub = ZenohSubscription(self.session, key_expr, latest=lat, link=link, clock=self.clock,
-                                capacity=self.capacity)
+                                capacity=self.capacity, wake_token=self._wake_token)
         self._subs.append(sub)
         return sub
 

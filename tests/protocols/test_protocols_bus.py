@@ -333,6 +333,7 @@ def test_zenoh_wake_ends_a_wait_without_a_frame_and_stays_in_its_session(zenoh_p
     a, b = zenoh_pair
     rx, other = Node(b), Node(a)
     sub = rx.subscribe("HEARTBEAT", "plant", latest=False)
+    beside = rx.subscribe("HEARTBEAT", "plant", latest=False)  # same key, same session
     seen_elsewhere = other.subscribe("HEARTBEAT", "plant", latest=False)  # same key, other process
     th = threading.Thread(target=sub.sub.wait)
     th.start()
@@ -343,6 +344,7 @@ def test_zenoh_wake_ends_a_wait_without_a_frame_and_stays_in_its_session(zenoh_p
     assert sub.poll() is None  # a wake-up is not a frame
     assert sub.stats.malformed_total == 0
     time.sleep(0.2)
+    assert beside.poll() is None and beside.stats.malformed_total == 0  # nor for its neighbour
     assert seen_elsewhere.poll() is None  # session-local: no other process saw it
     other.bus.publish("geol1/quad0/plant/HEARTBEAT", b"")  # an empty frame from a peer is not one
     assert wait_for(lambda: (sub.poll(), sub.stats.malformed_total == 1)[1], 5.0, 0.01)
