@@ -560,6 +560,7 @@ class SilBackend:
         self.rec = recorder
         self.imu_sub = node.subscribe("HIL_SENSOR", "plant", latest=not lockstep)
         self._Act = dialect.MAVLink_hil_actuator_controls_message
+        self._Sensor = dialect.MAVLink_hil_sensor_message
         self.key = node.bus.key("HIL_ACTUATOR_CONTROLS")
         self.t = 0.0
         self.sim_time = lockstep
@@ -569,7 +570,14 @@ class SilBackend:
         return self.t
 
     def read_imu(self, timeout: float) -> ImuSample | None:
-        m = self.imu_sub.poll() if timeout <= 0 else self.imu_sub.recv(timeout)
+        if timeout <= 0:  # (lockstep's path: the frame's values, no message object)
+            v = self.imu_sub.poll_values(self._Sensor)
+            if v is None:
+                return None
+            us = int(v[0])  # HIL_SENSOR fields: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, ...
+            self.t = us * 1e-6
+            return ImuSample(us * 1e-6, (v[4], v[5], v[6]), (v[1], v[2], v[3]), round(us / 1000.0))
+        m = self.imu_sub.recv(timeout)
         if m is None:
             return None
         us = int(m.time_usec)

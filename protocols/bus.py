@@ -119,10 +119,16 @@ class Subscription:
     def _service(self) -> None:
         for key, frame, t_pub in self._pull():
             self._arrive(key, frame, t_pub)
-        if self.link is not None and self.link.pending():
+        link = self.link
+        if link is not None:
+            due = link.next_due()  # (a read of the heap's head: nothing due -> no lock, no pop)
+            if due is None:
+                return
             now = self.clock()
+            if due > now:
+                return
             with self._lock:
-                for t_del, (key, frame, t_pub) in self.link.pop_due(now):
+                for t_del, (key, frame, t_pub) in link.pop_due(now):
                     self._enqueue(Sample(key, frame, t_pub, t_del))
 
     def poll(self) -> Sample | None:
@@ -353,6 +359,17 @@ class MsgSubscription:
                 self.stats.delivered += 1
                 self.last = s
                 return m
+        return None
+
+    def poll_values(self, cls: type) -> tuple | None:
+        """`poll` for a subscription that carries message class `cls` only: the next valid
+        message's field values (`Codec.decode_values`: constructor order), or None."""
+        while (s := self.sub.poll()) is not None:
+            v = self.codec.decode_values(s.frame, cls, self.stats)
+            if v is not None:
+                self.stats.delivered += 1
+                self.last = s
+                return v
         return None
 
     def drain(self) -> list[Any]:

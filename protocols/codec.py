@@ -26,7 +26,7 @@ import threading
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from geol1.protocols import mavlink_geol1 as dialect
 
@@ -98,22 +98,7 @@ def _compile_check(name: str) -> Any:
     cls = MSG_CLASSES.get(name)
     if cls is None:
         return _check_values
-    n_by_name = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-    terms = [f"sum(m.{f})" if n_by_name[f] else f"m.{f}" for f in _FLOATS.get(name, ())]
-    conds = []
-    if terms:
-        conds.append(f"isfinite({' + '.join(terms)})")
-    for f, (lo, hi) in _RANGES.get(name, {}).items():
-        if n_by_name[f]:
-            conds.append(f"{lo!r} <= min(m.{f}) and max(m.{f}) <= {hi!r}")
-        else:
-            conds.append(f"{lo!r} <= m.{f} <= {hi!r}")
-    for f in _QUATS.get(name, ()):
-        conds.append(f"0.82 <= (q := m.{f})[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] <= 1.2"
-                     if n_by_name[f] == 4 else f"0.82 <= sum(x * x for x in m.{f}) <= 1.2")
-    fs = _QUAT_SCALARS.get(name)
-    if fs is not None:
-        conds.append("0.82 <= " + " + ".join(f"m.{f} * m.{f}" for f in fs) + " <= 1.2")
+    conds = _screen(cls, lambda f: f"m.{f}")
     if not conds:
         return _no_check
     src = "def chk(m):\n    if " + " and ".join(f"({c})" for c in conds) + ":\n        return None\n" \
@@ -121,6 +106,29 @@ def _compile_check(name: str) -> Any:
     ns: dict[str, Any] = {"isfinite": math.isfinite, "slow": _check_values}
     exec(compile(src, f"<geol1 check {name}>", "exec"), ns)
     return ns["chk"]
+
+
+def _screen(cls: type, ref: Callable[[str], str]) -> list[str]:
+    """The conditions of `_compile_check`'s screen for one class, as source over the field
+    expressions `ref(field name)` (``m.<field>`` on a message, ``v[<i>]`` on a values tuple)."""
+    name = cls.msgname
+    n_by_name = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    terms = [f"sum({ref(f)})" if n_by_name[f] else ref(f) for f in _FLOATS.get(name, ())]
+    conds = []
+    if terms:
+        conds.append(f"isfinite({' + '.join(terms)})")
+    for f, (lo, hi) in _RANGES.get(name, {}).items():
+        if n_by_name[f]:
+            conds.append(f"{lo!r} <= min({ref(f)}) and max({ref(f)}) <= {hi!r}")
+        else:
+            conds.append(f"{lo!r} <= {ref(f)} <= {hi!r}")
+    for f in _QUATS.get(name, ()):
+        conds.append(f"0.82 <= (q := {ref(f)})[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] <= 1.2"
+                     if n_by_name[f] == 4 else f"0.82 <= sum(x * x for x in {ref(f)}) <= 1.2")
+    fs = _QUAT_SCALARS.get(name)
+    if fs is not None:
+        conds.append("0.82 <= " + " + ".join(f"{ref(f)} * {ref(f)}" for f in fs) + " <= 1.2")
+    return conds
 
 
 def _no_check(msg: Any) -> None:
@@ -255,13 +263,21 @@ except ImportError:  # pragma: no cover - fastcrc is a pymavlink extra we depend
         return c.crc
 
 
-def _compile_msg(cls: type) -> tuple[Any, Any]:
-    """(decode(buf, n, mlen, seq, sysid, compid) -> message | None, payload(msg) -> bytes) of
-    one message class, generated from its pymavlink layout (`orders`, `lengths`, `unpacker`)."""
-    unpacker = cls.unpacker
-    csize = unpacker.size
-    zero = unpacker.unpack(bytes(csize))
-    # pymavlink's decode: field i (XML order) is t[tip] or the list t[tip:tip+L], bytes rstripped
+def _checked_unpack(csize: int) -> str:
+    """Source of the generated decoders' prologue: return None on a CRC mismatch, else unpack
+    the (possibly truncated, zero-padded) payload of a `csize`-byte layout into `t`."""
+    return (f"    if crc16(extra, crc16(buf[1:n - 2])) != buf[n - 2] | (buf[n - 1] << 8):\n"
+            f"        return None\n"
+            f"    if mlen >= {csize}:\n"
+            f"        t = unpack_from(buf, 10)\n"
+            f"    else:\n"
+            f"        t = unpack(bytes(buf[10:10 + mlen]) + ZPAD[:{csize} - mlen])")
+
+
+def _field_exprs(cls: type) -> list[str]:
+    """Source of each field's value (XML order) from the unpacked wire tuple `t`, as pymavlink's
+    decode: t[tip] or the list t[tip:tip+L], bytes rstripped."""
+    zero = cls.unpacker.unpack(bytes(cls.unpacker.size))
     exprs = []
     for order in cls.orders:
         L = cls.lengths[order]
@@ -270,6 +286,50 @@ def _compile_msg(cls: type) -> tuple[Any, Any]:
             exprs.append(f"t[{tip}].rstrip(b'\\x00')" if isinstance(zero[tip], bytes) else f"t[{tip}]")
         else:
             exprs.append("[" + ", ".join(f"t[{j}]" for j in range(tip, tip + L)) + "]")
+    return exprs
+
+
+_VALUE_DECODERS: dict[type, Any] = {}
+
+
+def _value_decoder(cls: type) -> Any:
+    """values(frame, n, mlen, check) -> the field values of one good unsigned frame of `cls` as a
+    tuple in the constructor's (XML) order, arrays as lists (`decode`'s attributes), or None when
+    the CRC fails or, with `check`, the values screen (`_screen`, as `check_values`'s) does not
+    pass them; `Codec.decode_values` then takes the general path, which counts and words the
+    reason. False for classes with char fields or not the dialect's for their id."""
+    f = _VALUE_DECODERS.get(cls)
+    if f is None:
+        if "char" in cls.fieldtypes or MSG_IDS.get(cls.id) is not cls:
+            f = False
+        else:
+            csize = cls.unpacker.size
+            exprs = _field_exprs(cls)
+            conds = _screen(cls, lambda name: f"v[{cls.fieldnames.index(name)}]")
+            screen = " and ".join(f"({c})" for c in conds) if conds else "True"
+            src = f"""
+def values(buf, n, mlen, check):
+{_checked_unpack(csize)}
+    v = ({', '.join(exprs)},)
+    if not check or ({screen}):
+        return v
+    return None
+"""
+            ns = {"crc16": _crc16, "extra": bytes([cls.crc_extra]), "unpack_from": cls.unpacker.unpack_from,
+                  "unpack": cls.unpacker.unpack, "ZPAD": bytes(csize), "isfinite": math.isfinite}
+            exec(compile(src, f"<geol1 fast values decode {cls.msgname}>", "exec"), ns)
+            f = ns["values"]
+        _VALUE_DECODERS[cls] = f
+    return f
+
+
+def _compile_msg(cls: type) -> tuple[Any, Any]:
+    """(decode(buf, n, mlen, seq, sysid, compid) -> message | None, payload(msg) -> bytes) of
+    one message class, generated from its pymavlink layout (`orders`, `lengths`, `unpacker`)."""
+    unpacker = cls.unpacker
+    csize = unpacker.size
+    zero = unpacker.unpack(bytes(csize))
+    exprs = _field_exprs(cls)
     extra = bytes([cls.crc_extra])
     src = f"""
 def decode(buf, n, mlen, seq, sysid, compid):
@@ -287,12 +347,7 @@ def decode(buf, n, mlen, seq, sysid, compid):
         items = ", ".join(f"{f!r}: {e}" for f, e in zip(cls.fieldnames, exprs))
         src += f"""
 def fields(buf, n, mlen):
-    if crc16(extra, crc16(buf[1:n - 2])) != buf[n - 2] | (buf[n - 1] << 8):
-        return None
-    if mlen >= {csize}:
-        t = unpack_from(buf, 10)
-    else:
-        t = unpack(bytes(buf[10:10 + mlen]) + ZPAD[:{csize} - mlen])
+{_checked_unpack(csize)}
     return {{{items}}}
 """
     ns = {"crc16": _crc16, "extra": extra, "unpack_from": unpacker.unpack_from, "unpack": unpacker.unpack,
@@ -483,6 +538,34 @@ def _values_packer(cls: type) -> Any:
     return f or None
 
 
+_FRAMERS: dict[type, Any] = {}
+
+
+def _framer(cls: type) -> Any:
+    """frame(seq, sysid, compid, *values) -> the unsigned MAVLink 2 frame of `cls(*values)`
+    (values in the constructor's order): `_values_packer` and `_frame` in one generated
+    function, for `Codec.encode_fields`; False for classes that take `encode` (char fields,
+    a class that is not the dialect's for its id)."""
+    f = _FRAMERS.get(cls)
+    if f is None:
+        pv = _values_packer(cls) if MSG_IDS.get(cls.id) is cls else None
+        if pv is None:
+            f = False
+        else:
+            arg = [f"a{i}" for i in range(len(cls.fieldnames))]
+            mid = cls.id
+            src = (f"def frame(seq, sysid, compid, {', '.join(arg)}):\n"
+                   f"    p = payload({', '.join(arg)})\n"
+                   f"    p = p.rstrip(ZERO) or p[:1]\n"  # MAVLink 2 trailing-zero truncation (`_frame`)
+                   f"    body = hdr(253, len(p), 0, 0, seq, sysid, compid, {mid & 0xFFFF}, {mid >> 16}) + p\n"
+                   f"    return body + crc16(EXTRA, crc16(body[1:])).to_bytes(2, 'little')\n")
+            ns = {"payload": pv, "ZERO": b"\x00", "hdr": _HDR.pack, "crc16": _crc16, "EXTRA": _EXTRA[cls.crc_extra]}
+            exec(compile(src, f"<geol1 fast frame {cls.msgname}>", "exec"), ns)
+            f = ns["frame"]
+        _FRAMERS[cls] = f
+    return f
+
+
 # ---- codec --------------------------------------------------------------------------------
 _TS = struct.Struct("<IH")
 
@@ -586,15 +669,16 @@ class Codec:
         """`encode(cls(*values))` (values in the constructor's order) without building the
         message object: the same frame, for the 1 kHz publishers (~3 us less per frame here).
         Signed messages, signing codecs and classes with char fields take `encode`."""
-        pv = _values_packer(cls) if self._fast and not self.signing and MSG_IDS.get(cls.id) is cls else None
-        if pv is None:
+        fr = _FRAMERS.get(cls)
+        if fr is None:
+            fr = _framer(cls)
+        if not fr or not self._fast or self.signing:
             return self.encode(cls(*values))
-        payload = pv(*values)
         with self._lock:
             mav = self._mav
-            frame = _frame(cls, payload, mav.seq, mav.srcSystem, mav.srcComponent)[0]
-            mav.seq = (mav.seq + 1) % 256
-        return frame
+            seq = mav.seq
+            mav.seq = (seq + 1) % 256
+            return fr(seq, mav.srcSystem, mav.srcComponent, *values)
 
     def pack(self, name: str, /, **values: Any) -> bytes:
         """`encode(message(name, **values))`."""
@@ -618,6 +702,33 @@ class Codec:
             if stats is not None:
                 stats.count(reason, detail)
         return msg
+
+    def decode_values(self, frame: bytes | bytearray | memoryview, cls: type, stats: RxStats | None = None) -> Any:
+        """The field values of one frame of message class `cls` as a tuple in the constructor's
+        order (``cls.fieldnames``; arrays as lists): `decode`'s verdicts and counts, without the
+        message object, for the 1 kHz subscribers. A good frame of another message counts as
+        `invalid` (that key carries `cls` only) and gives None, like every rejected frame."""
+        if self._fast and type(frame) is bytes:
+            n = len(frame)
+            if (n >= 12 and frame[0] == 0xFD and not frame[2] and n == 12 + frame[1]
+                    and frame[7] | (frame[8] << 8) | (frame[9] << 16) == cls.id):
+                f = _VALUE_DECODERS.get(cls)
+                if f is None:
+                    f = _value_decoder(cls)
+                if f:
+                    v = f(frame, n, frame[1], self.validate)
+                    if v is not None:
+                        return v
+        msg = self.decode(frame, stats)  # the general path: it counts the reason of a rejection
+        if msg is None:
+            return None
+        if type(msg) is not cls:
+            detail = f"{msg.msgname} where {cls.msgname} was expected"
+            self.stats.count("invalid", detail)
+            if stats is not None:
+                stats.count("invalid", detail)
+            return None
+        return tuple(getattr(msg, f) for f in cls.fieldnames)
 
     def classify(self, frame: bytes | bytearray | memoryview) -> tuple[Any, str, str]:
         """(message, "", "") or (None, reason, detail); reason is an `RxStats` counter name."""

@@ -169,13 +169,14 @@ class PlantNode:
                     float(e.max())), t)
 
     def _collect_actuators(self) -> None:
-        while (m := self.act_sub.poll()) is not None:
-            c = m.controls
+        Act = self.M.MAVLink_hil_actuator_controls_message
+        while (v := self.act_sub.poll_values(Act)) is not None:  # (time_usec, controls, mode, flags)
+            c = v[1]
             u0, u1, u2, u3 = float(c[0]), float(c[1]), float(c[2]), float(c[3])
             if not (isfinite(u0) and isfinite(u1) and isfinite(u2) and isfinite(u3)):
                 self.bad_actuators += 1
                 continue
-            self._acts[int(round(m.time_usec / 1000))] = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3))
+            self._acts[int(round(v[0] / 1000))] = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3))
 
     def _apply(self, u: tuple) -> None:
         self.plant.apply(RotorCommand(u))

@@ -199,9 +199,13 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
         while not (plant.done and onboard.k >= n_end):
             if stop is not None and stop.is_set():
                 break
+            # the plant publishes tick k + 1 as soon as it has advanced, so that one pass of the
+            # three pumps is one tick (no idle pumps of the ground and onboard in between)
             if cpu_breakdown:
                 c0 = tt()
                 a = plant.pump()
+                if a and not plant.sent:
+                    plant.pump()
                 c1 = tt()
                 b = ground.pump()
                 c2 = tt()
@@ -212,6 +216,8 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
                 cpu[2] += c3 - c2
             else:
                 a = plant.pump()
+                if a and not plant.sent:
+                    plant.pump()
                 b = ground.pump()
                 c = onboard.pump()
             if not (a or b or c):

@@ -196,6 +196,26 @@ def _lockstep(seed: int):
     return got, sub.stats, link
 
 
+def test_poll_values_counts_like_poll_and_rejects_another_message_on_the_key():
+    net = InProcNetwork(SimClock())
+    a, b = net.bus("quad0", "ground"), Node(net.bus("quad0", "onboard"), Codec(1, 1))
+    sub = b.subscribe("GEOL1_THRUST_SETPOINT", "ground", latest=False)
+    cls = MSG_CLASSES["GEOL1_THRUST_SETPOINT"]
+    enc = Codec(255, 190)
+    good = enc.pack("GEOL1_THRUST_SETPOINT", seq=1, F=[0, 0, -11.0], q_d=[1, 0, 0, 0])
+    other = enc.pack("HEARTBEAT", type=2)
+    k = a.key("GEOL1_THRUST_SETPOINT")
+    for f in (b"\x00" * 5, good[:-3], good, Codec().pack("GEOL1_THRUST_SETPOINT", q_d=[0, 0, 0, 0]), other, good):
+        a.publish(k, f)
+    got = []
+    while (v := sub.poll_values(cls)) is not None:
+        got.append(v)
+    ref = Codec(1, 1).decode(good)
+    assert got == [tuple(getattr(ref, n) for n in cls.fieldnames)] * 2
+    assert sub.stats.malformed == 2 and sub.stats.invalid == 2 and sub.stats.delivered == 2
+    assert "HEARTBEAT where GEOL1_THRUST_SETPOINT" in sub.stats.last_error
+
+
 def test_inproc_lockstep_with_link_emulation_is_deterministic():
     g1, s1, L1 = _lockstep(3)
     g2, s2, _ = _lockstep(3)

@@ -366,3 +366,36 @@ def test_encode_fields_gives_the_frames_of_encode_for_every_message(cls):
     values = [getattr(m, f"_{f}_raw", getattr(m, f)) for f in cls.fieldnames]
     f1, f2 = s1.encode_fields(cls, *values), s2.encode(cls(*values))
     assert (f1[2] & 1, len(f1)) == (f2[2] & 1, len(f2))  # signed exactly where encode signs
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_decode_values_gives_decodes_fields_verdicts_and_counts(cls):
+    """`Codec.decode_values(frame, cls)` == the fields of `decode(frame)` in constructor order
+    (NaN-safe, types kept), and None exactly where decode rejects, with the same counted reasons:
+    over random values (incl. NaN/Inf/out of range), corrupted and truncated frames; a good frame of
+    another class is None and counts as invalid."""
+    enc = Codec(7, 3)
+    rng = random.Random(cls.id)
+    frames = []
+    for i in range(16):
+        m = random_msg(cls, rng, zeros=1.0 if i == 0 else 0.3)
+        f = enc.encode(m)
+        frames.append(f)
+        j = rng.randrange(len(f))
+        frames.append(f[:j] + bytes([f[j] ^ 0x5A]) + f[j + 1:])  # one corrupted byte
+        frames.append(f[:-3])  # truncated
+    for fast in (True, False):
+        a, b = Codec(1, 1), Codec(1, 1)
+        a._fast = b._fast = fast
+        for f in frames:
+            m, v = b.decode(f), a.decode_values(f, cls)
+            if m is not None and type(m) is cls:
+                assert v is not None and [_norm(x) for x in v] == [_norm(getattr(m, n)) for n in cls.fieldnames]
+            else:
+                assert v is None
+        assert a.stats.as_dict() == b.stats.as_dict()
+    other = next(c for c in CLASSES if c is not cls and "char" not in c.fieldtypes)
+    c = Codec(1, 1)
+    good = enc.encode(random_msg(other, rng, special=False))
+    if c.decode(good) is not None:
+        assert c.decode_values(good, cls) is None and c.stats.invalid >= 1
