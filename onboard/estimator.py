@@ -48,6 +48,8 @@ from geol1.so3 import euler_zyx_to_R, exp, exp_fast, reorthonormalize_fast
 from .backend import ImuSample
 
 _isfinite, _sqrt, _sin, _cos = math.isfinite, math.sqrt, math.sin, math.cos
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
+
 HIST = 64  # samples of gyro-only attitude kept for the mocap latency compensation
 
 
@@ -281,7 +283,7 @@ def step_fast(x: FastState, t: float, gyro, accel, g: EstimatorGains, R_mocap: t
         return x._replace(n_rejected=n_rej + 1), False, False, 0.0, _Z3
     if len(hist_t) >= HIST:
         hist_t, hist_G = hist_t[1 - HIST:], hist_G[1 - HIST:]
-    new = FastState(Rn, bn, (gx - bn[0], gy - bn[1], gz - bn[2]), t, n_rej, Gn, hist_t + (t,), hist_G + (Gn,))
+    new = _tnew(FastState, (Rn, bn, (gx - bn[0], gy - bn[1], gz - bn[2]), t, n_rej, Gn, hist_t + (t,), hist_G + (Gn,)))
     return new, True, gap, w_acc, w
 
 

@@ -57,6 +57,8 @@ from . import estimator as est
 from . import state_machine as sm
 from .backend import ImuSample
 
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
+
 DT = 1e-3  # s, the onboard tick
 CONTROLLERS = ("l1", "pd", "pid")
 CONTROLLER_ID = {"pd": 0, "pid": 1, "l1": 2}  # GEOL1_CONTROLLER
@@ -576,7 +578,7 @@ class SilBackend:
                 return None
             us = int(v[0])  # HIL_SENSOR fields: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, ...
             self.t = us * 1e-6
-            return ImuSample(us * 1e-6, (v[4], v[5], v[6]), (v[1], v[2], v[3]), round(us / 1000.0))
+            return _tnew(ImuSample, (us * 1e-6, (v[4], v[5], v[6]), (v[1], v[2], v[3]), round(us / 1000.0)))
         m = self.imu_sub.recv(timeout)
         if m is None:
             return None

@@ -28,6 +28,9 @@ from typing import NamedTuple
 from geol1.config import positive
 
 
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
+
+
 class State(enum.IntEnum):
     DISARMED = 0
     ARMED = 1
@@ -150,8 +153,8 @@ def step_args(s: SmState, t: float, cmd: str | None, setpoint: bool, imu_ok: boo
     """`step` with the `Inputs` fields as arguments (the 1 kHz loop: no Inputs built per tick)."""
     ev: list[Event] = []
     if setpoint or imu_ok:  # the state's clocks (frozen: a new state, not dataclasses.replace)
-        s = SmState(s.state, s.since, t if setpoint else s.last_setpoint, t if imu_ok else s.last_imu,
-                    s.n_failsafes)
+        s = _tnew(SmState, (s.state, s.since, t if setpoint else s.last_setpoint, t if imu_ok else s.last_imu,
+                            s.n_failsafes))
     st = s.state
     if st is _FLYING and cmd is None and imu_ok and not imu_nonfinite:
         # the steady flight tick: only the setpoint timeout can fire (same test as below)

@@ -30,6 +30,9 @@ from geol1.protocols.codec import Codec, RxStats
 from geol1.protocols.link import DelayStats, LinkEmulator
 
 
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
+
+
 class Sample(NamedTuple):
     """One received frame. Times in s on the bus clock (t_pub = t_rx if the publisher gave none).
 
@@ -108,7 +111,7 @@ class Subscription:
                 if not self.link.send((key, frame, t_pub), t_pub):
                     self.stats.dropped += 1
                 return
-            self._enqueue(Sample(key, frame, t_pub, t))
+            self._enqueue(_tnew(Sample, (key, frame, t_pub, t)))
 
     def _enqueue(self, s: Sample) -> None:
         if self.latest and self._q:
@@ -129,7 +132,7 @@ class Subscription:
                 return
             with self._lock:
                 for t_del, (key, frame, t_pub) in link.pop_due(now):
-                    self._enqueue(Sample(key, frame, t_pub, t_del))
+                    self._enqueue(_tnew(Sample, (key, frame, t_pub, t_del)))
 
     def poll(self) -> Sample | None:
         """Next due sample, or None (never blocks)."""

@@ -32,6 +32,9 @@ F3 = Callable[[float], Vec3]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
+
+
 def fast_time_function(model: Any) -> tuple[F3, bool]:
     """(t -> (3 floats), is_constant) for a disturbance model; numpy fallback for tables etc."""
     if model is None or isinstance(model, Zero):
@@ -382,7 +385,7 @@ def fast_step(
         m_next, queue, dropout, dropped, moc = _mocap(P, t, yn, s.m_next, s.m_queue, s.m_dropout, s.m_dropped, rng)
     else:  # nothing to capture or release this step
         m_next, queue, dropout, dropped, moc = s.m_next, s.m_queue, s.m_dropout, s.m_dropped, None
-    out = FastState(t, k, yn, T1, s.T_cmd, s.fM, b_g, b_a, a, contact, m_next, queue, dropout, dropped)
+    out = _tnew(FastState, (t, k, yn, T1, s.T_cmd, s.fM, b_g, b_a, a, contact, m_next, queue, dropout, dropped))
     return out, imu, moc
 
 
