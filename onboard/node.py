@@ -685,10 +685,16 @@ class OnboardNode:
 
     # --- publishing with logging ---
     def publish(self, msg: Any, t_pub: float | None) -> None:
-        frame = self.node.codec.encode(msg)
-        key = self._keys.get(msg.msgname)
+        self._publish_frame(msg.msgname, self.node.codec.encode(msg), t_pub)
+
+    def publish_fields(self, cls: type, t_pub: float | None, *values: Any) -> None:
+        """`publish(cls(*values), t_pub)` without the message object (Codec.encode_fields)."""
+        self._publish_frame(cls.msgname, self.node.codec.encode_fields(cls, *values), t_pub)
+
+    def _publish_frame(self, name: str, frame: bytes, t_pub: float | None) -> None:
+        key = self._keys.get(name)
         if key is None:
-            key = self._keys[msg.msgname] = self.bus.key(msg.msgname)
+            key = self._keys[name] = self.bus.key(name)
         self.bus.publish(key, frame, t_pub)
         if t_pub is None:
             t_pub = self.core.sm.last_imu
@@ -812,16 +818,18 @@ class OnboardNode:
                 self.publish(self._M.MAVLink_statustext_message(e.severity, e.text()[:50].encode(), 0, 0), t)
         if tel_tick and out.tel is not None:
             d = out.tel
-            self.publish(self._M.MAVLink_geol1_l1_telemetry_message(
+            self.publish_fields(
+                self._M.MAVLink_geol1_l1_telemetry_message, t,
                 k * 1000, d["theta_hat"], d["theta_f"], d["Psi"], d["Psi_hat"], d["Psi_tilde"], d["e_R"],
                 d["e_Omega"], d["e_R_tilde"], d["e_Omega_tilde"], d["e_Omega_norm"], d["e_Omega_hat_norm"],
                 d["e_Omega_tilde_norm"], d["q_hat"], d["Omega_hat"], d["q_d"], d["M"], d["f"],
-                d["controller"]), t)
+                d["controller"])
         if tel_tick and core.x_est is not None:
             q = quat_from_entries(*core.x_est.R)
             Om = core.x_est.Omega
-            self.publish(self._M.MAVLink_attitude_quaternion_message(
-                int(k), q[0], q[1], q[2], q[3], float(Om[0]), float(Om[1]), float(Om[2]), [0.0, 0.0, 0.0, 0.0]), t)
+            self.publish_fields(self._M.MAVLink_attitude_quaternion_message, t,
+                                int(k), q[0], q[1], q[2], q[3], float(Om[0]), float(Om[1]), float(Om[2]),
+                                [0.0, 0.0, 0.0, 0.0])
         if k % 1000 == 0:
             self.heartbeat(t)
             if k > 0:

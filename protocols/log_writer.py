@@ -137,7 +137,7 @@ class McapWriterProcess:
                 return os.waitstatus_to_exitcode(status)
             if timeout is not None and time.monotonic() - t0 > timeout:
                 return None
-            time.sleep(0.005)
+            time.sleep(0.001)
 
     def close(self, timeout: float = 120.0) -> None:
         """Hand over the rest, let the child finish the file, and wait for it (up to `timeout` s)."""
