@@ -25,8 +25,9 @@ of every frame. Frames and units: NED/FRD (MAVLink's), SI; HIL_ACTUATOR_CONTROLS
 are rotor thrust fractions of T_max (geol1.vehicle.thrust_to_command).
 
 Cost: the per-tick path builds no numpy arrays: it reads the samples and the truth through the
-plant's float interface (`imu_entries`, `mocap_entries`, `truth_entries`) when the plant has
-one (SimPlant), else through the `Plant` protocol; both give the same frames (a test).
+plant's float interface (`imu_entries`, `mocap_entries`, `truth_entries`; commands through
+`apply_fractions`) when the plant has one (SimPlant), else through the `Plant` protocol; both give
+the same frames (a test).
 """
 
 from __future__ import annotations
@@ -91,6 +92,7 @@ class PlantNode:
         self.peers: dict[str, int] = {}
         self._acts: dict[int, tuple] = {}
         self._entries = all(hasattr(plant, n) for n in ("imu_entries", "mocap_entries", "truth_entries"))
+        self._apply_fractions = getattr(plant, "apply_fractions", None)
         self._keys = {n: bus.key(n) for n in ("ATT_POS_MOCAP", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
                                                "HIL_SENSOR", "HEARTBEAT", "GEOL1_LOOP_TIMING")}
         self.n_act = 0
@@ -179,7 +181,10 @@ class PlantNode:
             self._acts[int(round(v[0] / 1000))] = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3))
 
     def _apply(self, u: tuple) -> None:
-        self.plant.apply(RotorCommand(u))
+        if self._apply_fractions is not None:  # the float interface (SimPlant)
+            self._apply_fractions(u)
+        else:
+            self.plant.apply(RotorCommand(u))
         self.n_act += 1
 
     def pump(self) -> bool:

@@ -16,7 +16,8 @@ tick here). All sensor noise comes from one `sensors.NoiseStream` over the seede
 
 Besides the `Plant` protocol, `SimPlant` offers a float interface that the plant process uses
 when present (optional for other plants): `imu_entries()`, `mocap_entries()` (the samples as
-flat float tuples) and `truth_entries()` ((x, v, a, R, Omega) float tuples).
+flat float tuples), `truth_entries()` ((x, v, a, R, Omega) float tuples) and
+`apply_fractions(u)` (`apply(RotorCommand(u))` for four floats).
 
 A non-finite state after a step (an integration blow-up) raises `FloatingPointError` and restores
 the plant, its sample queues and its RNG to where `advance` started; a bad command raises
@@ -73,6 +74,8 @@ from .sensors import (
 
 INPUT_MODES = ("rotors", "direct")
 _TOL = 1e-9  # relative tolerance for "dt is a multiple of the step"
+
+_tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
 
 
 # --- config ----------------------------------------------------------------------------------
@@ -438,6 +441,15 @@ class SimPlant:
             raise TypeError(f"input_mode 'direct' takes a WrenchCommand, got {type(actuators).__name__}")
         f, M = rot.wrench_command(actuators, m.cfg.M_max)
         self._fs = self._fs._replace(fM=(float(f), float(M[0]), float(M[1]), float(M[2])))
+
+    def apply_fractions(self, u: tuple[float, float, float, float]) -> None:
+        """`apply(RotorCommand(u))` for four floats (rotor thrust fractions of T_max): the float
+        interface's apply, without the command object (the plant process's 1 kHz path)."""
+        if not (self.fast and self._P.rotors):
+            self.apply(rot.RotorCommand(u))
+            return
+        s = self._fs
+        self._fs = _tnew(_fast.FastState, (s.t, s.k, s.y, s.T, _rotor_cmd_floats(u, self._P), *s[5:]))
 
     def advance(self, dt: float) -> None:
         """Advance by dt (s), a positive multiple of cfg.dt (ValueError otherwise)."""
