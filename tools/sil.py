@@ -437,13 +437,15 @@ def cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
 
     The plant and the onboard are the two 1 kHz loops; in lockstep they hand a frame to each
     other every tick and poll while they wait. On 2 or 3 CPUs the OS scheduler often stacks
-    them on one CPU, where each waits for the other's time slice; one CPU each (the ground,
-    at 125 Hz, beside the onboard on 2 CPUs, on its own on 3) measured RTF 2.2 -> 2.8 on this
-    2-core machine (both on one CPU: 1.2-1.7). With 4 or more CPUs there is room for every
-    thread and nothing is pinned; with 1 there is no choice."""
+    them on one CPU, where each waits for the other's time slice; one CPU each measured RTF
+    2.2 -> 2.8 on this 2-core machine (both on one CPU: 1.2-1.7). The ground (125 Hz) has its
+    own CPU on 3 and shares the plant's on 2: the onboard's tick is the longer leg of the
+    lockstep chain, and beside the ground its p50 was 130-138 us against 97-127 us beside
+    nothing (RTF medians 3.5 -> 3.6 over 8 runs each, within the host's noise). With 4 or more
+    CPUs there is room for every thread and nothing is pinned; with 1 there is no choice."""
     if not 2 <= len(cpus) <= 3:
         return {}
-    return {"plant": {cpus[0]}, "onboard": {cpus[1]}, "ground": {cpus[-1]}}
+    return {"plant": {cpus[0]}, "onboard": {cpus[1]}, "ground": {cpus[2] if len(cpus) == 3 else cpus[0]}}
 
 
 PROCESS_LOGS = ("plant", "ground", "onboard")

@@ -129,7 +129,9 @@ def test_cpu_plan_separates_the_two_1khz_loops_and_stays_within_the_cpus(n):
     assert set(plan) == {"plant", "onboard", "ground"}
     assert all(s and s <= set(cpus) for s in plan.values())
     assert not plan["plant"] & plan["onboard"]
-    assert not plan["plant"] & plan["ground"]  # the plant owns its CPU
+    assert not plan["onboard"] & plan["ground"]  # the onboard (the chain's longer leg) owns its CPU
+    if n == 3:
+        assert len(set().union(*plan.values())) == 3  # each on its own
 
 
 def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
