@@ -572,19 +572,17 @@ class SilBackend:
         return self.t
 
     def read_imu(self, timeout: float) -> ImuSample | None:
-        if timeout <= 0:  # (lockstep's path: the frame's values, no message object)
+        # HIL_SENSOR's leading fields: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro
+        if timeout <= 0:  # (the nodes' path: the frame's values, no message object)
             v = self.imu_sub.poll_values(self._Sensor)
-            if v is None:
-                return None
-            us = int(v[0])  # HIL_SENSOR fields: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, ...
-            self.t = us * 1e-6
-            return _tnew(ImuSample, (us * 1e-6, (v[4], v[5], v[6]), (v[1], v[2], v[3]), round(us / 1000.0)))
-        m = self.imu_sub.recv(timeout)
-        if m is None:
+        else:
+            m = self.imu_sub.recv(timeout)
+            v = None if m is None else (m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
+        if v is None:
             return None
-        us = int(m.time_usec)
+        us = int(v[0])
         self.t = us * 1e-6
-        return ImuSample(us * 1e-6, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), round(us / 1000.0))
+        return _tnew(ImuSample, (us * 1e-6, (v[4], v[5], v[6]), (v[1], v[2], v[3]), round(us / 1000.0)))
 
     def _send(self, u: list[float], tick: int, armed: bool) -> None:
         us = max(tick, 0) * 1000
