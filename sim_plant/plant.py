@@ -434,8 +434,7 @@ class SimPlant:
                 raise TypeError(
                     f"input_mode 'rotors' takes a RotorCommand, got {type(actuators).__name__}"
                 )
-            s = self._fs
-            self._fs = _fast.FastState(s.t, s.k, s.y, s.T, _rotor_cmd_floats(actuators.u, self._P), *s[5:])
+            self.apply_fractions(actuators.u)
             return
         if not isinstance(actuators, rot.WrenchCommand):
             raise TypeError(f"input_mode 'direct' takes a WrenchCommand, got {type(actuators).__name__}")
