@@ -46,10 +46,6 @@ def add_process_arguments(
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
-    g.add_argument("--zenoh-lowlatency", action="store_true",
-                   help="zenoh's lowlatency unicast transport (no batching, no QoS priorities); every "
-                        "peer of the session must use it too (geol1 sil --zenoh-lowlatency does); with "
-                        "--zenoh-config the file decides")
 
 
 def link_factory(profile_name: str | None, scenario: Any, seed: int):
@@ -73,8 +69,7 @@ def open_process(
     """(bus, recorder or None, stop event, output directory or None) for one process; `metadata`
     is added to the log's (scenario, seed)."""
     zcfg = (zenoh_config(file=args.zenoh_config) if args.zenoh_config
-            else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or (),
-                              lowlatency=getattr(args, "zenoh_lowlatency", False)))
+            else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()))
     out = Path(args.out) if args.out else None
     rec = None
     if out is not None:
@@ -90,8 +85,6 @@ def open_process(
         print(f"{process}: SCHED_FIFO {prio}" if ok else
               f"{process}: SCHED_FIFO {prio} refused (needs root or CAP_SYS_NICE); normal scheduling", flush=True)
     bus = ZenohBus(args.vehicle_id, process, zcfg)
-    if getattr(args, "zenoh_lowlatency", False) and not args.zenoh_config:
-        print(f"{process}: zenoh lowlatency transport", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -75,9 +75,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Zenoh lockstep: stop when sim time has not advanced for S s of wall time (120; 0: never)")
     p.add_argument("--no-pin", action="store_true",
                    help="Zenoh lockstep: leave CPU placement to the OS (default on 2-3 CPUs: plant and onboard on different ones)")
-    p.add_argument("--zenoh-lowlatency", action="store_true",
-                   help="Zenoh: every session on zenoh's lowlatency unicast transport (no batching, no QoS "
-                        "priorities; measured here: lockstep RTF +15 %%, the ping-pong bound alike)")
     p.add_argument("--rt-priority", type=int, default=RT_PRIORITY, metavar="N",
                    help=f"Zenoh real time: SCHED_FIFO priority of the plant and onboard loops ({RT_PRIORITY}; 0: off; "
                         "refused without root/CAP_SYS_NICE, the run goes on)")
@@ -288,7 +285,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
               kill_after: tuple[str, float] | None = None, timeout: float | None = None,
               gcs: str | None = None, stall_s: float | None = 120.0,
               pause_after: tuple[str, float] | None = None, pin: bool = True,
-              rt_priority: int = RT_PRIORITY, lowlatency: bool = False) -> dict:
+              rt_priority: int = RT_PRIORITY) -> dict:
     """Start plant, onboard and ground as OS processes and supervise them.
 
     A process that exits non-zero (or dies) stops the run: the others get SIGTERM (then SIGKILL
@@ -326,9 +323,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     if link:
         common += ["--link", link]
     ep = f"tcp/127.0.0.1:{port}"
-    if lowlatency:  # every session of the run on zenoh's lowlatency transport (they must agree)
-        common.append("--zenoh-lowlatency")
-    hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep], lowlatency=lowlatency))  # logger + GCS bridge; the others connect here
+    hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep]))  # logger + GCS bridge; the others connect here
     meta = {"scenario": sc.name, "seed": str(seed), "controller": str(controller), "link": str(link),
             "bus": "zenoh", "lockstep": str(lockstep).lower()}
     flog = None if lockstep else FlightLog(out / "flight.mcap", meta, lockstep)
@@ -653,7 +648,7 @@ def run(args: argparse.Namespace) -> int:
                             duration=args.duration, out=out, lockstep=lockstep,
                             truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
                             progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
-                            pin=not args.no_pin, rt_priority=args.rt_priority, lowlatency=args.zenoh_lowlatency)
+                            pin=not args.no_pin, rt_priority=args.rt_priority)
     except RuntimeError as exc:
         print(f"sil: {exc}", file=sys.stderr)
         return 1

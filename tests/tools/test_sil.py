@@ -119,20 +119,6 @@ def test_inproc_equals_zenoh_lockstep_with_ideal_link(tmp_path):
         assert len(cpus["plant"]) == len(cpus["onboard"]) == 1 and cpus["plant"] != cpus["onboard"]
 
 
-def test_zenoh_lowlatency_lockstep_gives_the_same_payloads(tmp_path):
-    """`--zenoh-lowlatency` (every session of the run on zenoh's lowlatency transport, no
-    batching and no QoS priorities) changes the transport only: the same logged payloads as the
-    in-process run, and the processes were started with the flag."""
-    run_inproc("hover", out=tmp_path / "inproc", duration=0.5, link="wifi", seed=7)
-    run_zenoh("hover", out=tmp_path / "zenoh", duration=0.5, link="wifi", seed=7, lockstep=True, timeout=240,
-              lowlatency=True)
-    a, b = payloads(tmp_path / "inproc"), payloads(tmp_path / "zenoh")
-    assert set(a) == set(b) and all(a[t] == b[t] for t in a)
-    assert len(a["geol1/quad0/onboard/HIL_ACTUATOR_CONTROLS"]) == 501
-    for n in ("plant", "onboard", "ground"):
-        assert f"{n}: zenoh lowlatency transport" in (tmp_path / "zenoh" / f"{n}.log").read_text()
-
-
 @pytest.mark.parametrize("n", range(1, 9))
 def test_cpu_plan_separates_the_two_1khz_loops_and_stays_within_the_cpus(n):
     cpus = list(range(3, 3 + n))  # any CPU numbers, not only 0..n-1

@@ -40,8 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3,
                         help="ping-pong + Zenoh lockstep pairs and in-process runs; medians reported (3)")
     parser.add_argument("--skip", default="", help="comma list of parts to skip: zenoh,inproc,realtime")
-    parser.add_argument("--zenoh-lowlatency", action="store_true",
-                        help="every Zenoh session (ping-pong and SIL) on zenoh's lowlatency transport")
     parser.add_argument("--pong", default=None, help=argparse.SUPPRESS)
 
 
@@ -52,11 +50,11 @@ def _frame(codec, i: int) -> bytes:
                                                      0.4, 1013.0, 0.1, 10.0, 20.0, 0x1FFF, 1))
 
 
-def _pong(endpoint: str, lowlatency: bool = False) -> int:
+def _pong(endpoint: str) -> int:
     from geol1.protocols.codec import Codec
     from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
 
-    bus = ZenohBus("bench", "onboard", zenoh_config(connect=[endpoint], lowlatency=lowlatency))
+    bus = ZenohBus("bench", "onboard", zenoh_config(connect=[endpoint]))
     sub = bus.subscribe("geol1/bench/plant/HIL_SENSOR", latest=False)
     key = bus.key("HIL_ACTUATOR_CONTROLS")
     frame = _frame(Codec(), 0)
@@ -77,7 +75,7 @@ def _pong(endpoint: str, lowlatency: bool = False) -> int:
     return 0
 
 
-def ping_pong(n: int, lowlatency: bool = False) -> dict:
+def ping_pong(n: int) -> dict:
     """Round trips of a HIL_SENSOR frame between this process and a fresh child (busy-polled)."""
     import numpy as np
 
@@ -87,11 +85,10 @@ def ping_pong(n: int, lowlatency: bool = False) -> dict:
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    bus = ZenohBus("bench", "plant", zenoh_config(listen=[ep], lowlatency=lowlatency))
+    bus = ZenohBus("bench", "plant", zenoh_config(listen=[ep]))
     back = bus.subscribe("geol1/bench/onboard/HIL_ACTUATOR_CONTROLS", latest=False)
     hb = bus.subscribe("geol1/bench/onboard/HEARTBEAT", latest=False)
-    child = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", "bench", "sil", "--pong", ep,
-                              *(["--zenoh-lowlatency"] if lowlatency else [])],
+    child = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", "bench", "sil", "--pong", ep],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     key = bus.key("HIL_SENSOR")
     codec = Codec()
@@ -144,12 +141,11 @@ def host_speed_ms() -> float:
 
 def run(args: argparse.Namespace) -> int:
     if args.pong:
-        return _pong(args.pong, args.zenoh_lowlatency)
+        return _pong(args.pong)
     from geol1.tools.sil import run_inproc, run_zenoh
 
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
-    res: dict = {"scenario": args.scenario, "duration_s": args.duration, "zenoh_lowlatency": bool(args.zenoh_lowlatency),
-                 "host_speed_ms_start": host_speed_ms()}
+    res: dict = {"scenario": args.scenario, "duration_s": args.duration, "host_speed_ms_start": host_speed_ms()}
     print(f"bench sil: host speed {res['host_speed_ms_start']:.1f} ms (a fixed Python workload; lower is faster)",
           flush=True)
     n = max(1, int(args.repeat))
@@ -158,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         tmp = Path(tmp)
         for i in range(n):  # the bound and the lockstep side by side, n times: this host's speed swings
             print(f"bench sil: ping-pong ({args.pings} round trips) [{i + 1}/{n}] ...", flush=True)
-            pp = ping_pong(args.pings, args.zenoh_lowlatency)
+            pp = ping_pong(args.pings)
             rtts.append(pp)
             print(f"  RTT p50 {pp['transport_rtt_us_p50']:.0f} us, p99 {pp['transport_rtt_us_p99']:.0f} us "
                   f"-> strict-lockstep bound {1000.0 / pp['transport_rtt_us_p50']:.2f}", flush=True)
@@ -166,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             print(f"bench sil: zenoh lockstep, three processes, {args.duration:.0f} s [{i + 1}/{n}] ...", flush=True)
             r = run_zenoh(args.scenario, out=tmp / f"zenoh{i}", duration=args.duration, lockstep=True, link="wifi",
-                          seed=1, timeout=600, lowlatency=args.zenoh_lowlatency)
+                          seed=1, timeout=600)
             zen.append(r)
             print(f"  RTF {r['rtf']:.2f}", flush=True)
         p50s = [x["transport_rtt_us_p50"] for x in rtts]
@@ -204,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         if "realtime" not in skip:
             print(f"bench sil: real time, three processes, {args.duration:.0f} s ...", flush=True)
             r = run_zenoh(args.scenario, out=tmp / "rt", duration=args.duration, lockstep=False, link="wifi",
-                          seed=1, timeout=args.duration * 3 + 120, lowlatency=args.zenoh_lowlatency)
+                          seed=1, timeout=args.duration * 3 + 120)
             pl = r["plant"]
             res["realtime_deadline_miss_ratio"] = pl.get("deadline_miss_ratio", float("nan"))
             res["realtime_jitter_p99_us"] = pl.get("jitter_p99_us", float("nan"))
