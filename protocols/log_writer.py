@@ -102,18 +102,9 @@ class McapWriterProcess:
         """`record` stamped with sim time `t_s` (s) as log and publish time; a negative (or NaN)
         time marks a frame that is not flight data (start-up handshakes): skipped. The shape of
         an in-process network's tap, so a lockstep recorder needs no wrapper per frame."""
-        if t_s >= 0.0 and not self._closed:  # `record`'s body, inline (once per frame in-process)
+        if t_s >= 0.0:
             ns = int(round(t_s * 1e9))
-            i = self._keys.get(key)
-            if i is None:
-                self.record(key, frame, ns, ns)
-                return
-            buf = self._buf
-            buf += _FRAME.pack(b"F", i, ns, ns, len(frame))
-            buf += frame
-            self.count += 1
-            if len(buf) >= self.batch_bytes:
-                self._send()
+            self.record(key, frame, ns, ns)
 
     def _send(self) -> None:
         view = memoryview(self._buf)
