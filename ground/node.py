@@ -38,6 +38,7 @@ from geol1.vehicle import Vehicle
 
 DT = 1e-3
 PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}
+_TO_ONBOARD = ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT")  # the onboard subscribes to these
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_LAND = 21
 _ZERO21 = [0.0] * 21
@@ -192,7 +193,11 @@ class GroundNode:
 
     def startup_heartbeat(self) -> None:
         while (m := self.hb_sub.poll()) is not None:
-            self.peers |= PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            bit = PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            # the onboard's bit only once zenoh routes the onboard-bound frames to a subscriber
+            # (sim_plant.node.PlantNode.peers_ready: no arm command or setpoint lost at the start)
+            if bit != PEER_BITS["onboard"] or all(self.bus.matched(self.keys[n]) for n in _TO_ONBOARD):
+                self.peers |= bit
         frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(6, 8, 0, self.peers, 3, 3))
         self.bus.publish(self.keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 

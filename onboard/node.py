@@ -707,7 +707,11 @@ class OnboardNode:
     def startup_heartbeat(self) -> None:
         """Before the first tick (wall clock): who this process has heard from (custom_mode bits)."""
         while self.hb_sub.poll() is not None:
-            self.peers |= PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            bit = PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            # the plant's bit only once zenoh routes this process's actuator frames to a
+            # subscriber (sim_plant.node.PlantNode.peers_ready: no frame lost at tick 0)
+            if bit != PEER_BITS["plant"] or self.bus.matched(self.bus.key("HIL_ACTUATOR_CONTROLS")):
+                self.peers |= bit
         frame = self.node.codec.encode(self._M.MAVLink_heartbeat_message(2, 0, 0, self.peers, 3, 3))
         self.bus.publish(self.bus.key("HEARTBEAT"), frame, -1.0)  # negative: before the run (not flight data)
 

@@ -202,6 +202,17 @@ class Bus:
     def publish(self, key: str, frame: bytes, t_pub: float | None = None) -> None:
         raise NotImplementedError
 
+    def matched(self, key: str) -> bool:
+        """Does a subscriber (of any process) match frames published on `key` right now?
+
+        Start-up readiness (a lockstep cannot lose its first frames): a peer's heartbeat proves
+        that its frames reach this process, not that this process's frames reach it — its
+        subscriptions are routed to this session separately, and a frame published before they
+        are is not delivered to it. Measured with zenoh's lowlatency transport (not offered,
+        README): in 4 of 14 lockstep starts the plant's first HIL_SENSOR or ATT_POS_MOCAP had no
+        matching subscriber yet and the run stalled at tick 0."""
+        raise NotImplementedError
+
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
                   callback: Callable[[Sample], None] | None = None) -> Subscription:
         """Subscribe. `latest` defaults to the link class of the key (`keys.qos_for`).
@@ -311,6 +322,9 @@ class InProcBus(Bus):
         if self._closed:
             raise RuntimeError(f"bus {self.process} is closed")
         self.net._deliver(key, bytes(frame), self.clock() if t_pub is None else float(t_pub))
+
+    def matched(self, key: str) -> bool:
+        return any(not sub._closed and keys.intersects(sub.key_expr, key) for _, sub, _ in self.net._subs)
 
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
                   callback: Callable[[Sample], None] | None = None) -> Subscription:

@@ -236,6 +236,13 @@ class ZenohBus(Bus):
         t = self.clock() if t_pub is None else float(t_pub)
         self.publisher(key).put(frame, attachment=_T.pack(t))
 
+    def matched(self, key: str) -> bool:
+        """zenoh's matching status of this key's publisher (declared here if it is not yet)."""
+        try:
+            return bool(self.publisher(key).matching_status.matching)
+        except Exception:  # closed session
+            return False
+
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
                   callback: Callable[[Sample], None] | None = None) -> Subscription:
         lat = keys.qos_for(key_expr).latest if latest is None else latest

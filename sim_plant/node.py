@@ -238,13 +238,22 @@ class PlantNode:
         self.bus.publish(self._keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
     def peers_ready(self, need_ground: bool = True) -> bool:
+        """May tick 0 start? Every peer has heard the others (HEARTBEAT bits; a peer sets the
+        bit of a process it sends control frames to only once zenoh matches those publishers
+        with that process's subscribers) and this plant's own control publishers are matched:
+        HIL_SENSOR (the onboard), ATT_POS_MOCAP (the ground), the truth when it is published
+        every tick (`truth_every` 1: a --truth-attitude onboard waits for it). A frame sent
+        before its subscriber is routed here would be lost, and the lockstep with it."""
         ob = self.peers.get("onboard", -1)
-        if ob < 0 or not ob & PEER_BITS["plant"]:
+        if ob < 0 or not ob & PEER_BITS["plant"] or not self.bus.matched(self._keys["HIL_SENSOR"]):
+            return False
+        if self.truth_every == 1 and not self.bus.matched(self._keys["HIL_STATE_QUATERNION"]):
             return False
         if not need_ground:
             return True
         gr = self.peers.get("ground", -1)
-        return gr >= 0 and bool(ob & PEER_BITS["ground"]) and bool(gr & PEER_BITS["onboard"])
+        return (gr >= 0 and bool(ob & PEER_BITS["ground"]) and bool(gr & PEER_BITS["onboard"])
+                and self.bus.matched(self._keys["ATT_POS_MOCAP"]))
 
     def summary(self) -> dict:
         wall = (self.t_wall1 or time.perf_counter()) - (self.t_wall0 or time.perf_counter())

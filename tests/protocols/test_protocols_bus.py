@@ -412,3 +412,27 @@ def test_inproc_tap_sees_every_matching_frame_in_publish_order_before_subscriber
     remove()
     a.publish("geol1/quad0/plant/M0", b"x", 1.0)
     assert len(seen) == 5 and sub is not None
+
+
+def test_zenoh_matched_follows_a_peer_subscription_and_its_frames_then_arrive(zenoh_pair):
+    a, b = zenoh_pair
+    key = a.key("HIL_SENSOR")
+    assert not a.matched(key)  # no subscriber anywhere yet
+    sub = b.subscribe(key, latest=False)
+    assert wait_for(lambda: a.matched(key), 10.0)
+    a.publish(key, b"\x01" * 12, 0.5)  # the first frame after matched: delivered, not lost
+    assert wait_for(lambda: (s := sub.poll()) is not None and s.frame == b"\x01" * 12, 5.0)
+    assert not a.matched(a.key("HIL_ACTUATOR_CONTROLS"))  # another key stays unmatched
+    sub.close()
+    assert wait_for(lambda: not a.matched(key), 10.0)
+
+
+def test_inproc_matched_is_true_exactly_while_a_subscription_intersects_the_key():
+    net = InProcNetwork()
+    plant, onboard = net.bus("quad0", "plant"), net.bus("quad0", "onboard")
+    key = plant.key("HIL_SENSOR")
+    assert not plant.matched(key)
+    sub = onboard.subscribe("geol1/quad0/*/HIL_SENSOR", latest=False)
+    assert plant.matched(key) and not plant.matched(plant.key("ATT_POS_MOCAP"))
+    sub.close()
+    assert not plant.matched(key)
