@@ -237,23 +237,40 @@ class PlantNode:
         frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(13, 0, 0, bits, 3, 3))
         self.bus.publish(self._keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
-    def peers_ready(self, need_ground: bool = True) -> bool:
-        """May tick 0 start? Every peer has heard the others (HEARTBEAT bits; a peer sets the
-        bit of a process it sends control frames to only once zenoh matches those publishers
-        with that process's subscribers) and this plant's own control publishers are matched:
-        HIL_SENSOR (the onboard), ATT_POS_MOCAP (the ground), the truth when it is published
-        every tick (`truth_every` 1: a --truth-attitude onboard waits for it). A frame sent
-        before its subscriber is routed here would be lost, and the lockstep with it."""
+    def waiting_for(self, need_ground: bool = True) -> list[str]:
+        """What tick 0 still waits for (empty: start). Every peer must have heard the others
+        (HEARTBEAT bits; a peer sets the bit of a process it sends control frames to only once
+        zenoh matches those publishers with that process's subscribers) and this plant's own
+        control publishers must be matched: HIL_SENSOR (the onboard), ATT_POS_MOCAP (the
+        ground), the truth when it is published every tick (`truth_every` 1: a --truth-attitude
+        onboard waits for it). A frame sent before its subscriber is routed here would be lost,
+        and the lockstep with it."""
+        out = []
         ob = self.peers.get("onboard", -1)
-        if ob < 0 or not ob & PEER_BITS["plant"] or not self.bus.matched(self._keys["HIL_SENSOR"]):
-            return False
+        if ob < 0:
+            out.append("the onboard's heartbeat")
+        elif not ob & PEER_BITS["plant"]:
+            out.append("the onboard to hear this plant (and route its actuator frames here)")
+        if not self.bus.matched(self._keys["HIL_SENSOR"]):
+            out.append("a HIL_SENSOR subscriber (the onboard)")
         if self.truth_every == 1 and not self.bus.matched(self._keys["HIL_STATE_QUATERNION"]):
-            return False
+            out.append("a HIL_STATE_QUATERNION subscriber (a --truth-attitude onboard)")
         if not need_ground:
-            return True
+            return out
         gr = self.peers.get("ground", -1)
-        return (gr >= 0 and bool(ob & PEER_BITS["ground"]) and bool(gr & PEER_BITS["onboard"])
-                and self.bus.matched(self._keys["ATT_POS_MOCAP"]))
+        if gr < 0:
+            out.append("the ground's heartbeat")
+        elif not gr & PEER_BITS["onboard"]:
+            out.append("the ground to hear the onboard (and route its setpoints there)")
+        if ob >= 0 and not ob & PEER_BITS["ground"]:
+            out.append("the onboard to hear the ground")
+        if not self.bus.matched(self._keys["ATT_POS_MOCAP"]):
+            out.append("an ATT_POS_MOCAP subscriber (the ground)")
+        return out
+
+    def peers_ready(self, need_ground: bool = True) -> bool:
+        """May tick 0 start? (`waiting_for` is empty.)"""
+        return not self.waiting_for(need_ground)
 
     def summary(self) -> dict:
         wall = (self.t_wall1 or time.perf_counter()) - (self.t_wall0 or time.perf_counter())
@@ -305,12 +322,17 @@ def run(args: argparse.Namespace) -> int:
                      actuator_delay=args.actuator_delay, truth_every=args.truth_every)
     try:
         last = 0.0
-        while not stop.is_set() and not node.peers_ready(not args.no_ground):
-            if time.monotonic() - last > 0.02:
+        t_wait0 = next_note = time.monotonic()
+        while not stop.is_set() and (missing := node.waiting_for(not args.no_ground)):
+            now = time.monotonic()
+            if now - last > 0.02:
                 node.startup_heartbeat()
-                last = time.monotonic()
+                last = now
+            if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say what is missing
+                next_note = now
+                print(f"plant: waiting {now - t_wait0:.0f} s for: " + "; ".join(missing), flush=True)
             time.sleep(1e-3)
-        print("plant: peers ready, starting", flush=True)
+        print("plant: stopped before tick 0" if stop.is_set() else "plant: peers ready, starting", flush=True)
         next_progress = 5.0
         if args.lockstep:
             # waiting for the onboard's actuator frame: poll and yield the core at every miss

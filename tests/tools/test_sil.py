@@ -284,3 +284,57 @@ def test_bench_sil_writes_the_keys_the_acceptance_reads(tmp_path):
     assert d["rtf_bound"] == pytest.approx(1000.0 / d["transport_rtt_us_p50"])
     assert d["rtf_zenoh_share_of_bound"] == pytest.approx(d["rtf_zenoh_lockstep"] / d["rtf_bound"])
     assert set(d["inproc_cpu_us_per_tick"]) == {"plant", "ground", "onboard", "logger"}
+
+
+def test_start_up_waits_until_every_control_frame_has_a_routed_subscriber():
+    """The plant's tick 0 waits for heartbeats *and* matched publishers both ways: a process
+    sets the heartbeat bit of a peer it sends control frames to only once they are routed."""
+    from geol1.ground.node import GroundNode
+    from geol1.ground.node import config_from_dict as ground_cfg
+    from geol1.onboard.node import OnboardNode, config_from_dict, link_factory
+    from geol1.protocols.bus import InProcNetwork
+    from geol1.protocols.codec import Codec
+    from geol1.protocols import mavlink_geol1 as dialect
+    from geol1.scenario import load_scenario
+    from geol1.sim_plant.node import PEER_BITS, PlantNode, plant_from_scenario
+
+    sc = load_scenario("hover")
+    net = InProcNetwork()
+    links = link_factory("ideal", sc, 0)[1]
+    plant = PlantNode(net.bus("quad0", "plant"), plant_from_scenario(sc, 0), sc.vehicle, lockstep=True, duration=0.1)
+    ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle, lockstep=True,
+                        duration=0.1, link=links)
+
+    def rounds(*nodes, n=3):
+        for _ in range(n):
+            for nd in nodes:
+                nd.startup_heartbeat()
+
+    rounds(plant, ground)
+    missing = plant.waiting_for(True)
+    assert "the onboard's heartbeat" in missing and "a HIL_SENSOR subscriber (the onboard)" in missing
+    assert not any("ATT_POS_MOCAP" in m for m in missing)  # the ground subscribes to it already
+    assert not ground.peers & PEER_BITS["onboard"]  # nothing from the onboard yet
+    # a bare "onboard" that heartbeats but subscribes to nothing: the ground must not mark it
+    fake = net.bus("quad0", "onboard")
+    fake.publish(fake.key("HEARTBEAT"), Codec().encode(dialect.MAVLink_heartbeat_message(2, 0, 0, 7, 3, 3)), -1.0)
+    rounds(ground)
+    assert not ground.peers & PEER_BITS["onboard"], "marked before its setpoints had a subscriber"
+    onboard = OnboardNode(net.bus("quad0", "onboard"), config_from_dict(sc.section("onboard")), sc.vehicle,
+                          lockstep=True, link=links)
+    rounds(plant, ground, onboard)
+    assert ground.peers & PEER_BITS["onboard"] and onboard.peers & PEER_BITS["plant"]
+    assert plant.waiting_for(True) == [] and plant.peers_ready(True)
+    # the onboard likewise: a plant that heartbeats but takes no actuator frames is not marked
+    net2 = InProcNetwork()
+    bare = net2.bus("quad0", "plant")
+    ob2 = OnboardNode(net2.bus("quad0", "onboard"), config_from_dict(sc.section("onboard")), sc.vehicle,
+                      lockstep=True, link=link_factory("ideal", sc, 0)[1])
+    hb = Codec().encode(dialect.MAVLink_heartbeat_message(13, 0, 0, 0, 3, 3))
+    bare.publish(bare.key("HEARTBEAT"), hb, -1.0)
+    ob2.startup_heartbeat()
+    assert not ob2.peers & PEER_BITS["plant"]
+    bare.subscribe("geol1/quad0/onboard/HIL_ACTUATOR_CONTROLS", latest=False)
+    bare.publish(bare.key("HEARTBEAT"), hb, -1.0)
+    ob2.startup_heartbeat()
+    assert ob2.peers & PEER_BITS["plant"]
