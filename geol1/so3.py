@@ -246,8 +246,6 @@ def quat_from_entries(
 
 def exp_entries(wx: float, wy: float, wz: float) -> tuple:
     """`exp` of one rotation vector -> 9 entries row-major (Rodrigues, series below _EPS_SMALL)."""
-    import math
-
     th2 = wx * wx + wy * wy + wz * wz
     if th2 < _EPS_SMALL:
         a = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
@@ -273,8 +271,6 @@ def matmul_entries(a: tuple, b: tuple) -> tuple:
 
 def quat_to_R_entries(q) -> tuple:
     """`quat_to_R` of one quaternion (w, x, y, z) -> 9 entries row-major; normalises its input."""
-    import math
-
     w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
