@@ -44,6 +44,9 @@ def add_process_arguments(
                         "needs root or CAP_SYS_NICE, else a message and the run goes on")
     g = p.add_argument_group("transport (Zenoh)")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
+    g.add_argument("--zenoh-cpus", default=None, metavar="LIST",
+                   help="CPUs (comma list) for this process's zenoh threads; the main thread keeps its own "
+                        "(geol1 sil --lockstep on 2 CPUs: see tools.sil.zenoh_cpu_plan)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
 
@@ -84,11 +87,45 @@ def open_process(
         ok = try_realtime(prio)
         print(f"{process}: SCHED_FIFO {prio}" if ok else
               f"{process}: SCHED_FIFO {prio} refused (needs root or CAP_SYS_NICE); normal scheduling", flush=True)
-    bus = ZenohBus(args.vehicle_id, process, zcfg)
+    bus = open_bus(args.vehicle_id, process, zcfg, parse_cpus(getattr(args, "zenoh_cpus", None), "--zenoh-cpus"))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     return bus, rec, stop, out
+
+
+def parse_cpus(text: str | None, what: str) -> set[int] | None:
+    """"0,2" -> {0, 2}; None or "" -> None. A bad list names the flag."""
+    if not text:
+        return None
+    try:
+        cpus = {int(c) for c in text.split(",") if c.strip()}
+    except ValueError:
+        raise ValueError(f"{what}: a comma list of CPU numbers, got {text!r}") from None
+    if not cpus or min(cpus) < 0:
+        raise ValueError(f"{what}: a comma list of CPU numbers, got {text!r}")
+    return cpus
+
+
+def open_bus(vehicle: str, process: str, zcfg: Any, zenoh_cpus: set[int] | None = None) -> ZenohBus:
+    """The process's `ZenohBus`; with `zenoh_cpus`, zenoh's threads (created as the session opens,
+    inheriting the opening thread's CPU mask) run there while the main thread keeps its CPUs.
+    Why (tools.sil.zenoh_cpu_plan): on this 2-CPU VM a frame that wakes a thread on the other
+    CPU costs ~20 us of the waker's time, and a process's own TX thread on its CPU preempts it on
+    every put."""
+    if not zenoh_cpus or not hasattr(os, "sched_setaffinity"):
+        return ZenohBus(vehicle, process, zcfg)
+    main = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, zenoh_cpus)
+    except OSError as exc:
+        raise ValueError(f"--zenoh-cpus: cannot run on CPUs {sorted(zenoh_cpus)}: {exc}") from None
+    try:
+        bus = ZenohBus(vehicle, process, zcfg)
+    finally:
+        os.sched_setaffinity(0, main)
+    bus.zenoh_cpus = sorted(zenoh_cpus)  # type: ignore[attr-defined]  (for the summary)
+    return bus
 
 
 def close_process(bus: ZenohBus, rec: McapLogger | None, out: Path | None, process: str,
@@ -100,5 +137,5 @@ def close_process(bus: ZenohBus, rec: McapLogger | None, out: Path | None, proce
         rec.close()
     if out is not None:
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        summary = {**summary, "scheduling": policy(), "cpus": cpus}
+        summary = {**summary, "scheduling": policy(), "cpus": cpus, "zenoh_cpus": getattr(bus, "zenoh_cpus", [])}
         (out / f"{process}.json").write_text(json.dumps(summary, indent=1))

@@ -296,7 +296,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     `kill_after = (name, wall_s)` (tests) SIGKILLs one process after that many seconds,
     `pause_after` SIGSTOPs it. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
     child is pinned right after it starts, before it opens its session, so zenoh's threads
-    inherit it). Real time, `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that
+    inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time, `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that
     priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
     here on the 2-core machine, plant deadline misses 1.2 % -> 0.13 % and period jitter p99
     ~890 -> ~63 us, the onboard's IMU-arrival misses 4.4 % -> 0.3 %; the ground and the
@@ -338,7 +338,11 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         "ground": _cmd("ground", [*common, "--connect", ep]),
     }
     procs: dict[str, subprocess.Popen] = {}
-    plan = cpu_plan(sorted(os.sched_getaffinity(0))) if lockstep and pin and hasattr(os, "sched_setaffinity") else {}
+    mine = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else []
+    plan = cpu_plan(mine) if lockstep and pin and mine else {}
+    if plan:
+        for n, zc in zenoh_cpu_plan(mine).items():
+            cmds[n] += ["--zenoh-cpus", ",".join(map(str, sorted(zc)))]
     if rt_priority and not lockstep:
         for n in ("plant", "onboard"):
             cmds[n] += ["--rt-priority", str(int(rt_priority))]
@@ -446,6 +450,26 @@ def cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
     if not 2 <= len(cpus) <= 3:
         return {}
     return {"plant": {cpus[0]}, "onboard": {cpus[1]}, "ground": {cpus[2] if len(cpus) == 3 else cpus[0]}}
+
+
+def zenoh_cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
+    """CPUs for the SIL processes' *zenoh threads* in lockstep (`--zenoh-cpus`), given the CPUs
+    this launcher may use; a process not named keeps them with its main thread (`cpu_plan`).
+
+    On 2 CPUs the plant's and the ground's zenoh threads run on the onboard's CPU while their
+    main threads stay on the other. This VM (nested virtualisation) makes waking a thread on the
+    other CPU expensive (~20 us of the waker's time) and a process's own TX thread preempts its
+    main thread on every put (58-85 us per put of a subscribed key, measured inside a run): so an
+    onboard -> plant frame now lands in the plant's receive thread on the onboard's own CPU, where
+    the plant's polling main thread picks it up without any wake-up, and the plant's and the
+    ground's transport work leaves the busier CPU (plant + ground) for the onboard's, which had
+    slack. Measured in back-to-back 30 s circle-exp lockstep runs: RTF 3.64, 3.79, 4.05 against
+    2.29-3.11 with every thread beside its main thread and 2.90-3.07 with the whole ground on the
+    onboard's CPU; the plant's and onboard's zenoh threads swapped (each on the other's CPU) was
+    worse (1.8). With 3 or more CPUs every thread keeps its process's CPUs."""
+    if len(cpus) != 2:
+        return {}
+    return {"plant": {cpus[1]}, "ground": {cpus[1]}}
 
 
 PROCESS_LOGS = ("plant", "ground", "onboard")

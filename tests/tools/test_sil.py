@@ -17,7 +17,7 @@ import pytest
 from geol1.protocols.link import LinkProfile
 from geol1.protocols.mcap_log import is_indexed, iter_records
 from geol1.scenario import SCENARIO_DIR
-from geol1.tools.sil import cpu_plan, metrics, run_inproc, run_zenoh, summarize
+from geol1.tools.sil import cpu_plan, metrics, run_inproc, run_zenoh, summarize, zenoh_cpu_plan
 
 BLACKOUT = LinkProfile(name="blackout", loss_good=1.0)
 
@@ -107,7 +107,13 @@ def test_lookahead_is_the_links_fixed_delay_in_ticks():
 
 def test_inproc_equals_zenoh_lockstep_with_ideal_link(tmp_path):
     run_inproc("hover", out=tmp_path / "inproc", duration=0.5, link="ideal", seed=5)
-    run_zenoh("hover", out=tmp_path / "zenoh", duration=0.5, link="ideal", seed=5, lockstep=True, timeout=240)
+    res = run_zenoh("hover", out=tmp_path / "zenoh", duration=0.5, link="ideal", seed=5, lockstep=True, timeout=240)
+    mine = sorted(os.sched_getaffinity(0))
+    if len(mine) == 2:  # the processes ran where the plans put them (and the payloads are the same below)
+        cpu, zc = cpu_plan(mine), zenoh_cpu_plan(mine)
+        for n in ("plant", "onboard", "ground"):
+            assert res[n]["cpus"] == sorted(cpu[n])
+            assert res[n]["zenoh_cpus"] == sorted(zc.get(n, ()))
     a, b = payloads(tmp_path / "inproc"), payloads(tmp_path / "zenoh")
     assert set(a) == set(b)
     for topic in a:
@@ -132,6 +138,52 @@ def test_cpu_plan_separates_the_two_1khz_loops_and_stays_within_the_cpus(n):
     assert not plan["onboard"] & plan["ground"]  # the onboard (the chain's longer leg) owns its CPU
     if n == 3:
         assert len(set().union(*plan.values())) == 3  # each on its own
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_zenoh_cpu_plan_moves_the_plant_and_ground_transport_to_the_onboards_cpu(n):
+    cpus = list(range(5, 5 + n))
+    zc, plan = zenoh_cpu_plan(cpus), cpu_plan(cpus)
+    if n != 2:
+        assert zc == {}  # every thread keeps its process's CPUs
+        return
+    assert set(zc) == {"plant", "ground"}
+    for name in zc:
+        assert zc[name] == plan["onboard"] and not zc[name] & plan[name]
+
+
+def test_zenoh_threads_start_on_the_given_cpus_and_the_main_thread_keeps_its_own():
+    mine = sorted(os.sched_getaffinity(0))
+    if len(mine) < 2:
+        pytest.skip("one CPU: nothing to separate")
+    # a fresh process: zenoh's runtime threads are created once per process, as its first session opens
+    code = f"""
+import json, os
+from geol1.protocols.shell import open_bus
+from geol1.protocols.zenoh_bus import zenoh_config
+os.sched_setaffinity(0, {{{mine[0]}}})
+before = set(os.listdir("/proc/self/task"))
+bus = open_bus("quad0", "plant", zenoh_config(), {{{mine[-1]}}})
+new = set(os.listdir("/proc/self/task")) - before
+print(json.dumps([sorted(os.sched_getaffinity(0)), len(new),
+                  sorted(set().union(*(os.sched_getaffinity(int(t)) for t in new))), bus.zenoh_cpus]))
+bus.close()
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    main, n_new, zcpus, recorded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert main == [mine[0]]  # the main thread: back on its own CPU
+    assert n_new >= 2  # zenoh started its threads ...
+    assert zcpus == [mine[-1]] and recorded == [mine[-1]]  # ... all on the given CPU
+
+
+def test_zenoh_cpus_flag_rejects_a_bad_list():
+    from geol1.protocols.shell import parse_cpus
+
+    assert parse_cpus("0,1", "--zenoh-cpus") == {0, 1} and parse_cpus(None, "--zenoh-cpus") is None
+    for bad in ("a", "1,-2", ","):
+        with pytest.raises(ValueError, match="--zenoh-cpus"):
+            parse_cpus(bad, "--zenoh-cpus")
 
 
 def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
