@@ -104,11 +104,7 @@ def tolerant(kernel: Callable) -> Callable:
         try:
             return entry(*args)
         except (TypeError, ValueError):  # not the signature's types: as `call`
-            pass
-        try:
-            return kernel(*args)
-        except TypeError:
-            return kernel(*(_as_floats(a) for a in args))
+            return call(*args)
 
     call_entry.__wrapped__ = kernel  # type: ignore[attr-defined]
     return call_entry

@@ -31,13 +31,13 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
+from geol1.protocols.keys import PEER_BITS
 
 from geol1.config import from_dict, positive, require
 from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
 
 DT = 1e-3
-PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}
 _TO_ONBOARD = ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT")  # the onboard subscribes to these
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_LAND = 21

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from geol1.protocols.keys import PEER_BITS
 
 from geol1.config import ConfigError, from_dict, positive, require
 from geol1.desired import R_d_from_thrust_fast
@@ -72,7 +73,6 @@ MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_STATE = {sm.State.DISARMED: 3, sm.State.ARMED: 3, sm.State.FLYING: 4, sm.State.LANDING: 4,
              sm.State.FAILSAFE_HOLD: 5}  # STANDBY, ACTIVE, CRITICAL
-PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}  # HEARTBEAT.custom_mode: peers seen (start-up)
 
 
 # --- config ------------------------------------------------------------------------------------

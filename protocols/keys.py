@@ -30,6 +30,9 @@ ROOT = "geol1"
 ALIVE = "alive"
 PLANT, ONBOARD, GROUND, GCS, LOGGER = "plant", "onboard", "ground", "gcs", "logger"
 PROCESSES = (PLANT, ONBOARD, GROUND, GCS, LOGGER)
+# HEARTBEAT.custom_mode during start-up: the processes a process has heard (and, for the peers
+# it sends control frames to, whose subscriptions its publishers match)
+PEER_BITS = {PLANT: 1, ONBOARD: 2, GROUND: 4}
 ALL = f"{ROOT}/**"
 ALL_ALIVE = f"{ROOT}/*/*/{ALIVE}"
 

@@ -39,6 +39,7 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
+from geol1.protocols.keys import PEER_BITS
 
 from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
@@ -46,7 +47,6 @@ from geol1.vehicle import Vehicle
 from .rotor import RotorCommand
 
 DT = 1e-3
-PEER_BITS = {"plant": 1, "onboard": 2, "ground": 4}
 MOCAP_EVERY = 4
 _ZERO21 = [0.0] * 21
 

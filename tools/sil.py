@@ -296,8 +296,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     `kill_after = (name, wall_s)` (tests) SIGKILLs one process after that many seconds,
     `pause_after` SIGSTOPs it. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
     child is pinned right after it starts, before it opens its session, so zenoh's threads
-    inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time, `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that
-    priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
+    inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time,
+    `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
     here on the 2-core machine, plant deadline misses 1.2 % -> 0.13 % and period jitter p99
     ~890 -> ~63 us, the onboard's IMU-arrival misses 4.4 % -> 0.3 %; the ground and the
     launcher's logger stay at normal priority. Pinning real-time FIFO loops measured worse (a
@@ -469,7 +469,8 @@ def zenoh_cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
     worse (1.8). With 3 or more CPUs every thread keeps its process's CPUs."""
     if len(cpus) != 2:
         return {}
-    return {"plant": {cpus[1]}, "ground": {cpus[1]}}
+    onboard = cpu_plan(cpus)["onboard"]
+    return {"plant": set(onboard), "ground": set(onboard)}
 
 
 PROCESS_LOGS = ("plant", "ground", "onboard")
