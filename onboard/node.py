@@ -87,6 +87,12 @@ class OnboardConfig:
     forwarded mocap older than this no longer corrects yaw. idle_thrust: rotor thrust fraction
     of T_max when armed on the ground. Failsafe descent (no position available): vertical
     velocity from the integrated accelerometer, descent_rate m/s, PI gains k_vz 1/s, k_vz_i 1/s^2.
+    Land detector (LANDING; `# not in paper`): an upward jolt above touchdown_jolt m/s^2 (NED
+    vertical acceleration below -touchdown_jolt; the descent itself commands ~1 m/s^2) is ground
+    contact: the velocity estimate is zeroed (the accelerometer integral cannot tell resting from
+    a steady descent) and the thrust ramps to 0 over touchdown_spool s; the ramp ends in
+    touchdown (DISARMED) unless the vehicle falls meanwhile (vertical acceleration above
+    touchdown_fall m/s^2: it was not on the ground), which resumes the descent.
     acc_trust_accel m/s^2: commanded acceleration at which the estimator stops trusting the
     accelerometer's gravity direction (see onboard.estimator).
     `l1`, `pd`, `pid`: gain tables for the controller modules (their dataclass fields).
@@ -100,6 +106,9 @@ class OnboardConfig:
     descent_rate: float = 0.5
     k_vz: float = 2.0
     k_vz_i: float = 1.0
+    touchdown_jolt: float = 15.0
+    touchdown_spool: float = 0.5
+    touchdown_fall: float = 3.0
     acc_trust_accel: float = 1.0
     estimator: est.EstimatorGains = field(default_factory=est.EstimatorGains)
     failsafe: sm.FailsafeConfig = field(default_factory=sm.FailsafeConfig)
@@ -118,6 +127,9 @@ class OnboardConfig:
         positive(self.descent_rate, "descent_rate")
         positive(self.k_vz, "k_vz")
         positive(self.k_vz_i, "k_vz_i", allow_zero=True)
+        positive(self.touchdown_jolt, "touchdown_jolt")
+        positive(self.touchdown_spool, "touchdown_spool")
+        positive(self.touchdown_fall, "touchdown_fall")
 
 
 def config_from_dict(d: dict | None, where: str = "onboard") -> OnboardConfig:
@@ -287,6 +299,8 @@ class OnboardCore:
         self.f_hover = vehicle.m * vehicle.g  # N, learned from flight (vertical thrust in TRACK)
         self.vz = 0.0  # m/s, failsafe vertical velocity (integrated accelerometer, NED: + down)
         self.vz_int = 0.0
+        self.spool_t: float | None = None  # land detector: when the thrust ramp-down began (s)
+        self.touchdown = False  # the land detector's verdict, for the next tick's state machine
         self.prev_mode = sm.Mode.OFF
         self.n_rejected_setpoints = 0
         self._sp_trust = 1.0
@@ -362,7 +376,8 @@ class OnboardCore:
             else:
                 acks.append((cmd_id, None))  # one command per tick; the rest are denied
         fresh = new_setpoint and self.sp is not None
-        self.sm, events = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, False, cfg.failsafe)
+        self.sm, events = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, self.touchdown, cfg.failsafe)
+        self.touchdown = False
         mode = _MODE_OF[self.sm.state]
         x = self.x_est
         if x is None or mode == _OFF:
@@ -399,10 +414,11 @@ class OnboardCore:
             self.vz, self.vz_int = 0.0, 0.0
         else:  # HOLD or DESCEND: level attitude at the current heading, vertical-velocity loop
             if mode != self.prev_mode:
-                self.vz, self.vz_int = 0.0, 0.0
+                self.vz, self.vz_int, self.spool_t = 0.0, 0.0, None
             psi = math.atan2(R[3], R[0])
             R_d = R_d_from_thrust_fast(_LEVEL_F, psi)
             Omega_d = dOmega_d = _Z3
+            a_z = 0.0
             if imu_ok:
                 ac = imu.accel
                 a_z = (R[6] * ac[0] + R[7] * ac[1] + R[8] * ac[2]) + G  # NED vertical acceleration
@@ -412,6 +428,17 @@ class OnboardCore:
             self.vz_int += err * DT
             a_cmd = cfg.k_vz * err + cfg.k_vz_i * self.vz_int  # m/s^2, down positive
             f = (self.f_hover - v.m * a_cmd) / max(R[8], 0.5)
+            if mode == _DESCEND:  # the land detector (OnboardConfig)
+                if a_z < -cfg.touchdown_jolt:  # ground contact: the descent's velocity was arrested
+                    if self.spool_t is None:
+                        self.spool_t = t
+                    self.vz, self.vz_int = 0.0, 0.0
+                elif self.spool_t is not None and a_z > cfg.touchdown_fall:  # falling: not on the ground
+                    self.spool_t, self.vz, self.vz_int = None, 0.0, 0.0
+                if self.spool_t is not None:
+                    ramp = 1.0 - (t - self.spool_t) / cfg.touchdown_spool
+                    f = min(f, self.f_hover * max(ramp, 0.0))
+                    self.touchdown = ramp <= 0.0
         f = min(max(f, 0.0), self._f_max)
         M = self.ctl.step(R, Omega, R_d, Omega_d, dOmega_d)
         M0, M1, M2 = M

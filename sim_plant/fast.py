@@ -376,7 +376,8 @@ def fast_step(
         yaw = math.atan2(yn[9], yn[6])
         cy, sy = math.cos(yaw), math.sin(yaw)
         yn = (yn[0], yn[1], P.z_ground, 0.0, 0.0, 0.0, cy, -sy, 0.0, sy, cy, 0.0, -0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-        a = _ZERO3
+        y0 = s.y  # the step's mean acceleration: 0 at rest, the impact's jolt at touchdown (plant._ground)
+        a = ((0.0 - y0[3]) / h, (0.0 - y0[4]) / h, (0.0 - y0[5]) / h)
         contact = True
     b_g, b_a, imu = s.b_g, s.b_a, None
     if k % P.imu_every == 0:

@@ -257,15 +257,22 @@ def _accel(m: SimModel, s: SimState, body: PlantState, t: float, elapsed: float)
     return derivative(body.as_tuple(), np.asarray(f), M, d.theta_t(t), m.params, d.F_ext(t))[1]
 
 
-def _ground(m: SimModel, body: PlantState, a: np.ndarray) -> tuple[PlantState, np.ndarray, bool]:
+def _ground(m: SimModel, body: PlantState, a: np.ndarray, v_prev: np.ndarray | None = None,
+            h: float = 0.0) -> tuple[PlantState, np.ndarray, bool]:
     """Inelastic flat ground (`# not in paper`, for take-off and touchdown in SIL): below it the
-    vehicle stops, levels (yaw kept) and stays at rest until the thrust lifts it."""
+    vehicle stops, levels (yaw kept) and stays at rest until the thrust lifts it.
+
+    The acceleration of a step that ends in contact is the step's mean, (0 - v_prev) / h, with
+    v_prev the velocity at the step's start: 0 at rest, and at touchdown the impact's jolt, which
+    the accelerometer senses (saturated at its range) as a real one does; the onboard's land
+    detector uses it (onboard.node). Without v_prev (the initial state): at rest."""
     if not m.cfg.ground or body.x[2] < m.z_ground or (body.x[2] == m.z_ground and a[2] < 0.0):
         return body, a, False
     yaw = float(R_to_euler_zyx(body.R)[2])
     x = np.array([body.x[0], body.x[1], m.z_ground])
     rest = PlantState(x=x, v=np.zeros(3), R=euler_zyx_to_R(0.0, 0.0, yaw), Omega=np.zeros(3))
-    return rest, np.zeros(3), True
+    a_mean = np.zeros(3) if v_prev is None else (0.0 - np.asarray(v_prev, dtype=float)) / h
+    return rest, a_mean, True
 
 
 def sim_init(m: SimModel, rng: np.random.Generator) -> tuple[SimState, ImuSample, MocapSample | None]:
@@ -335,7 +342,7 @@ def sim_step(
     t = k * h  # no drift from summing h
     s1 = replace(s, t=t, k=k, body=body, rotor=rs)
     a = _accel(m, s1, body, t, 0.0)
-    body, a, contact = _ground(m, body, a)
+    body, a, contact = _ground(m, body, a, s.body.v, h)
     s1 = replace(s1, body=body, a=a, contact=contact)
     return _sense(m, s1, rng, imu_due=(k % m.cfg.imu_every == 0))
 

@@ -237,6 +237,33 @@ def test_setpoint_loss_holds_then_descends_then_disarms(tmp_path):
     assert last["controls"][:4] == [0.0, 0.0, 0.0, 0.0] and last["mode"] == 0
 
 
+def _truth_heights(run: Path) -> list[tuple[float, float, float]]:
+    """(t s, height m (up), vertical speed m/s (NED: + down)) of the plant's truth frames."""
+    return [(d["time_boot_ms"] / 1000, -d["z"], d["vz"])
+            for d in (json.loads(x) for _, x in payloads(run)["geol1/quad0/plant/LOCAL_POSITION_NED"])]
+
+
+def test_land_command_touches_down_and_stays_down(tmp_path):
+    """The land detector (onboard.node, LANDING): the impact's jolt zeroes the accelerometer's
+    velocity, the thrust ramps down and the vehicle disarms on touchdown, long before the landing
+    timeout; it stays on the ground (without the detector it climbed off again, the velocity
+    integral still reading the 0.5 m/s descent)."""
+    text = (SCENARIO_DIR / "hover.toml").read_text().replace("[ground]\n", "[ground]\nland_at = 1.0\n", 1)
+    assert "land_at = 1.0" in text
+    sc = tmp_path / "hover-land.toml"
+    sc.write_text(text)
+    res, _ = fly(tmp_path, str(sc), duration=6.0, link="ideal")
+    ev = res["onboard"]["events"]
+    t_land = next(float(e.split()[0]) for e in ev if "FLYING -> LANDING" in e)
+    t_down = next(float(e.split()[0]) for e in ev if "LANDING -> DISARMED (touchdown)" in e)
+    h = _truth_heights(tmp_path / "run")
+    t_contact = next(t for t, z, _ in h if t > t_land and z <= 1e-9)
+    assert t_contact < t_down < t_contact + 0.5 + 0.05  # the 0.5 s thrust ramp after the jolt
+    assert max(v for t, _, v in h if t > t_land) < 0.8  # gentle: 0.5 m/s commanded (0.71 at land_at 1 s)
+    assert all(z <= 1e-9 for t, z, _ in h if t >= t_contact)  # never lifts off again
+    assert res["onboard"]["state"] == "DISARMED"
+
+
 def test_setpoint_stream_back_recovers(tmp_path):
     sc = _failsafe_scenario(tmp_path, setpoint_timeout=0.2, hold_time=2.0)
 
