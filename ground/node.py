@@ -31,6 +31,7 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
+from geol1.protocols.freshness import RESYNC, STALE, NewestGate
 from geol1.protocols.keys import PEER_BITS
 
 from geol1.config import from_dict, positive, require
@@ -131,6 +132,7 @@ class GroundNode:
         self.t_now = 0.0
         self.done = False
         self.last_mocap: tuple[int, list, tuple] | None = None  # (time_usec, q, x) floats
+        self.mocap_gate = NewestGate()  # newest mocap frame by its time (protocols.freshness)
         self.exec_s: list[float] = []
         self.keys = {n: bus.key(n) for n in ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT",
                                               "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
@@ -211,7 +213,11 @@ class GroundNode:
         t0 = time.perf_counter()
         self.t_now = j * DT
         us = int(m.time_usec)
-        if self.last_mocap is None or us > self.last_mocap[0]:
+        verdict = self.mocap_gate.admit(us)
+        if verdict == RESYNC:  # the frames ran behind a future-stamped one: follow them, filter anew
+            self.events.append(f"{self.t_now:.3f} mocap times went back: following the stream again")
+            self.fs = self.vf.entries_from(self.vf.filter_init())
+        if verdict != STALE:
             x = (float(m.x), float(m.y), float(m.z))
             self.last_mocap = (us, [float(a) for a in m.q], x)
             self.fs = self.vf.filter_step_fast(self.fs, us * 1e-6, x, self.fcfg)[0]
@@ -278,6 +284,7 @@ class GroundNode:
         e = np.asarray(self.exec_s) * 1e6
         return {"events": self.events, "onboard_statustext": self.onboard_msgs,
                 "setpoints": self.sp_seq, "link_dropped_onboard_to_ground": self.link_dropped(),
+                "mocap_stale": self.mocap_gate.n_stale, "mocap_resyncs": self.mocap_gate.n_resync,
                 "exec_p50_us": float(np.percentile(e, 50)) if e.size else 0.0,
                 "exec_p99_us": float(np.percentile(e, 99)) if e.size else 0.0}
 

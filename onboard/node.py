@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from geol1.protocols.freshness import RESYNC, STALE, NewestGate
 from geol1.protocols.keys import PEER_BITS
 
 from geol1.config import ConfigError, from_dict, positive, require
@@ -303,6 +304,12 @@ class OnboardCore:
         self.touchdown = False  # the land detector's verdict, for the next tick's state machine
         self.prev_mode = sm.Mode.OFF
         self.n_rejected_setpoints = 0
+        self.sp_gate = NewestGate()  # newest setpoint by its time (protocols.freshness)
+        self.mocap_gate = NewestGate()
+        self.pending_events: list[sm.Event] = []  # from inputs between ticks, reported by the next tick
+        self.n_bad_outputs = 0  # ticks whose law output was non-finite
+        self._bad_streak = False
+        self._last_T: tuple | None = None
         self._sp_trust = 1.0
         self._idle_T = vehicle.T_min + cfg.idle_thrust * (vehicle.T_max - vehicle.T_min)
         self._f_max = 4.0 * vehicle.T_max
@@ -331,17 +338,29 @@ class OnboardCore:
         if not sp.is_finite():
             self.n_rejected_setpoints += 1
             return False
-        if self.sp is not None and sp.t <= self.sp.t:
-            return False  # stale or duplicate
+        verdict = self.sp_gate.admit(sp.t)
+        if verdict == STALE:
+            return False  # older or duplicate (WiFi reorders)
+        if verdict == RESYNC:  # the stream ran behind a future-stamped setpoint: follow the stream again
+            self._note(sp.t, "setpoint times went back: following the stream again", sm.SEV_WARNING)
         self.sp = sp
         self._sp_trust = self._trust_of(sp.F)  # _acc_trust of this setpoint, once
         return True
 
     def on_mocap(self, t: float, q) -> None:
         """A mocap attitude quaternion (w, x, y, z) captured at t s."""
-        if len(q) == 4 and math.isfinite(t + q[0] + q[1] + q[2] + q[3]) and t > self.mocap_t:
+        if len(q) == 4 and math.isfinite(t + q[0] + q[1] + q[2] + q[3]):
+            verdict = self.mocap_gate.admit(t)
+            if verdict == STALE:
+                return
+            if verdict == RESYNC:
+                self._note(t, "mocap times went back: following the stream again", sm.SEV_WARNING)
             self.mocap_R = quat_to_R_entries(q)
             self.mocap_t = t
+
+    def _note(self, t: float, text: str, severity: int) -> None:
+        st = self.sm.state
+        self.pending_events.append(sm.Event(t, "input", st, st, text, severity))
 
     def tick(self, imu: ImuSample | None, t: float, cmds: list[tuple[str, int]], new_setpoint: bool,
              truth: tuple | None = None, want_tel: bool = True) -> TickOut:
@@ -363,7 +382,8 @@ class OnboardCore:
                     except ConfigError:
                         s0 = est.init()
                     self.x_est = est.to_fast(s0)
-                mocap_R = self.mocap_R if (t - self.mocap_t) <= cfg.mocap_timeout else None
+                age = t - self.mocap_t  # (a mocap frame from the future is no fresher than an old one)
+                mocap_R = self.mocap_R if -cfg.mocap_timeout <= age <= cfg.mocap_timeout else None
                 trust = self._sp_trust if (self.sp is not None and self.sm.state is _FLYING) else 1.0  # _acc_trust
                 self.x_est, imu_ok, _, _, _ = est.step_fast(self.x_est, imu.t, imu.gyro, imu.accel, cfg.estimator,
                                                             mocap_R, trust, self.mocap_t)
@@ -378,10 +398,14 @@ class OnboardCore:
         fresh = new_setpoint and self.sp is not None
         self.sm, events = sm.step_args(self.sm, t, cmd, fresh, imu_ok, imu_nonfinite, self.touchdown, cfg.failsafe)
         self.touchdown = False
+        if self.pending_events:
+            events = self.pending_events + events
+            self.pending_events = []
         mode = _MODE_OF[self.sm.state]
         x = self.x_est
         if x is None or mode == _OFF:
             self.prev_mode = mode
+            self._last_T = None
             return TickOut(None, mode, events, None, acks)
         if truth is not None and self.truth_attitude:
             R, Omega = truth
@@ -393,6 +417,7 @@ class OnboardCore:
         if mode == _IDLE:
             T = self._idle_T
             self.prev_mode = mode
+            self._last_T = None
             return TickOut((T, T, T, T), mode, events, None, acks)
         if mode != self.prev_mode and self.prev_mode in (_OFF, _IDLE):
             self.ctl.reset(R, Omega)
@@ -443,11 +468,19 @@ class OnboardCore:
         M = self.ctl.step(R, Omega, R_d, Omega_d, dOmega_d)
         M0, M1, M2 = M
         if not (math.isfinite(f) and math.isfinite(M0) and math.isfinite(M1) and math.isfinite(M2)):
-            events.append(sm.Event(t, "fault", self.sm.state, self.sm.state,
-                                   "non-finite control output: motors held at the previous tick", sm.SEV_CRITICAL))
+            # `# not in paper`: hold the previous tick's motor command (none yet: motors safe) and
+            # restart the law from the current estimate; reported once per streak of such ticks
+            self.n_bad_outputs += 1
+            if not self._bad_streak:
+                events.append(sm.Event(t, "fault", self.sm.state, self.sm.state,
+                                       "non-finite control output: previous motor command held, law restarted",
+                                       sm.SEV_CRITICAL))
+            self._bad_streak = True
+            self.ctl.reset(R, Omega)
             self.prev_mode = mode
-            return TickOut(None, mode, events, None, acks)
-        T = mix_fast(f, M0, M1, M2, v)
+            return TickOut(self._last_T, mode, events, None, acks)
+        self._bad_streak = False
+        T = self._last_T = mix_fast(f, M0, M1, M2, v)
         self.prev_mode = mode
         tel_d = _telemetry(self.ctl, R, Omega, R_d, Omega_d, M, f) if want_tel else None
         return TickOut(T, mode, events, tel_d, acks)
@@ -882,6 +915,10 @@ class OnboardNode:
             "state": self.core.sm.state.name,
             "link_dropped_ground_to_onboard": self.link_dropped(),
             "estimator_rejected": 0 if self.core.x_est is None else self.core.x_est.n_rejected,
+            "setpoints_rejected_nonfinite": self.core.n_rejected_setpoints,
+            "setpoints_stale": self.core.sp_gate.n_stale, "setpoint_resyncs": self.core.sp_gate.n_resync,
+            "mocap_stale": self.core.mocap_gate.n_stale, "mocap_resyncs": self.core.mocap_gate.n_resync,
+            "nonfinite_outputs": self.core.n_bad_outputs,
             "ground_held_ticks": self.ground_held_ticks,
             **self.stats.summary(),
         }

@@ -264,6 +264,26 @@ def test_land_command_touches_down_and_stays_down(tmp_path):
     assert res["onboard"]["state"] == "DISARMED"
 
 
+def test_future_stamped_mocap_does_not_freeze_the_ground(tmp_path):
+    """One ATT_POS_MOCAP stamped 1e7 s ahead (a mocap clock jump or a bad frame) on the plant's
+    key: the ground's gate takes it, drops the good frames after it as stale for 25 frames
+    (0.1 s), then follows the stream again; the hover holds (without the gate the ground's
+    position froze and the vehicle drifted away)."""
+    def inject(t, nodes):
+        if abs(t - 1.0) < 1e-9:
+            p = nodes["plant"]
+            p._pub_fields("ATT_POS_MOCAP", p.M.MAVLink_att_pos_mocap_message, t, 10**13,
+                          [1.0, 0.0, 0.0, 0.0], 0.0, -1.0, -1.0, [0.0] * 21)
+
+    res, s = fly(tmp_path, "hover", duration=4.0, link="ideal", faults=inject)
+    g = res["ground"]
+    assert g["mocap_resyncs"] == 1 and g["mocap_stale"] >= 24  # (+ the plant's repeated frames, if any)
+    assert any("mocap times went back" in e for e in g["events"])
+    # the velocity filter restarts at the resync: a transient (0.19 m measured), then the hover
+    assert metrics(tmp_path / "run", 1.0)["pos_err_max"] < 0.3
+    assert metrics(tmp_path / "run", 3.0)["pos_err_max"] < 0.05 and res["onboard"]["state"] == "FLYING"
+
+
 def test_setpoint_stream_back_recovers(tmp_path):
     sc = _failsafe_scenario(tmp_path, setpoint_timeout=0.2, hold_time=2.0)
 

@@ -72,3 +72,55 @@ def test_command_long_mapping():
     assert command_name(M(185, 1.0)) == "kill"
     assert command_name(M(21)) == "land"
     assert command_name(M(12345)) is None
+
+
+def _tick(core, k):
+    return core.tick(ImuSample(k * 1e-3, np.zeros(3), np.array([0.0, 0.0, -G]), k), k * 1e-3, [], False)
+
+
+def test_future_stamped_setpoint_does_not_lock_out_the_stream():
+    """One setpoint stamped far ahead (a source clock jump, a bad frame) is taken; the good
+    stream's next frames are stale against it, until 25 in a row resynchronise the gate and it is
+    followed again, with a warning; a held-back stream never reaches the 0.5 s failsafe."""
+    core = flying_core()
+    hover = [0.0, 0.0, -V.m * V.g]
+    assert core.on_setpoint(Setpoint.make(1e7, hover, 0.0, np.zeros(3), np.zeros(3)))
+    events = []
+    for k in range(2, 400):
+        fresh = False
+        if k % 8 == 0:
+            fresh = core.on_setpoint(Setpoint.make(k * 1e-3, hover, 0.0, np.zeros(3), np.zeros(3)))
+        events += core.tick(ImuSample(k * 1e-3, np.zeros(3), np.array([0.0, 0.0, -G]), k), k * 1e-3, [],
+                            fresh).events
+    assert core.sm.state == State.FLYING and core.sp.t < 1.0
+    assert core.sp_gate.n_resync == 1 and core.sp_gate.n_stale == 24
+    assert [e.reason for e in events] == ["setpoint times went back: following the stream again"]
+
+
+def test_future_stamped_mocap_is_not_fresh_forever():
+    core = flying_core()
+    q = (1.0, 0.0, 0.0, 0.0)
+    core.on_mocap(1e7, q)
+    _tick(core, 2)
+    assert core.mocap_R is not None and core.mocap_t == 1e7
+    # its age is negative: the estimator gets no mocap from it (it would have counted as fresh)
+    for k in range(3, 3 + 30):
+        core.on_mocap(k * 1e-3, q)
+    assert core.mocap_gate.n_resync == 1 and core.mocap_t == 32e-3
+
+
+def test_nonfinite_law_output_holds_previous_command_and_reports_once():
+    """Fault injected into the law (a NaN moment for 3 ticks): the previous motor command is held,
+    the law restarts, one critical event for the streak; then control resumes."""
+    core = flying_core()
+    T_prev = _tick(core, 2).T
+    good = core.ctl.step
+    core.ctl.step = lambda *a: (math.nan, 0.0, 0.0)
+    outs = [_tick(core, k) for k in (3, 4, 5)]
+    core.ctl.step = good
+    assert all(o.T == T_prev for o in outs) and core.n_bad_outputs == 3
+    faults = [e for o in outs for e in o.events if e.kind == "fault"]
+    assert len(faults) == 1 and faults[0].severity == 2 and "previous motor command held" in faults[0].reason
+    out = _tick(core, 6)
+    assert out.T is not None and all(math.isfinite(x) for x in out.T) and not out.events
+    assert core.sm.state == State.FLYING
