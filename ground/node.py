@@ -289,7 +289,9 @@ class GroundNode:
                 "exec_p99_us": float(np.percentile(e, 99)) if e.size else 0.0}
 
 
-MOCAP_HALF = 4  # real time: a control tick at least period - 4 ms after the previous one
+MOCAP_HALF = 2  # real time: a control tick once >= period - 2 ms (half a mocap interval) have passed:
+# every second 4 ms mocap frame at period 8, and a frame up to 2 ms late still counts (at 4, every
+# frame qualified: the ground ran at 250 Hz while its law advanced 8 ms per tick)
 
 
 # --- CLI -----------------------------------------------------------------------------------------

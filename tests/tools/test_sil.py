@@ -189,6 +189,8 @@ def test_zenoh_cpus_flag_rejects_a_bad_list():
 def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
     res = run_zenoh("hover", out=tmp_path / "rt", duration=1.5, lockstep=False, seed=3, timeout=120)
     assert res["sim_time_s"] >= 1.5
+    # the ground's 125 Hz in real time: every second mocap frame (it once ran at 250 Hz)
+    assert 0.5 * 125 * 1.5 < res["ground"]["setpoints"] < 1.15 * 125 * 1.5
     probe = "import sys; from geol1.protocols.rt import try_realtime; sys.exit(0 if try_realtime(20) else 1)"
     granted = subprocess.run([sys.executable, "-c", probe]).returncode == 0  # does this OS permit it?
     for n in ("plant", "onboard"):
