@@ -320,7 +320,7 @@ def _watch(bus: Any, process: str):
 
 def run(args: argparse.Namespace) -> int:
 
-    from geol1.protocols.shell import close_process, link_factory, open_process
+    from geol1.protocols.shell import close_process, end_code, link_factory, open_process
 
     from geol1.scenario import load_scenario
 
@@ -357,4 +357,5 @@ def run(args: argparse.Namespace) -> int:
                     time.sleep(2e-4)
     finally:
         close_process(bus, rec, out, "ground", node.summary())
-    return 0
+    return end_code("ground", stop.is_set(), node.done, node.t_now, duration)
+

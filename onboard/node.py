@@ -1058,4 +1058,8 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
             # process steals the core the plant needs on a 2-core machine)
             if idle > 2:
                 time.sleep(5e-5)
+    if state["gone"] and node.k < n_end:
+        from geol1.protocols.shell import end_code
+
+        return end_code("onboard", stop.is_set(), False, node.k * DT, duration)
     return 0

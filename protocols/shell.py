@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -130,12 +131,39 @@ def open_bus(vehicle: str, process: str, zcfg: Any, zenoh_cpus: set[int] | None 
 
 def close_process(bus: ZenohBus, rec: McapLogger | None, out: Path | None, process: str,
                   summary: dict) -> None:
-    """Let the last frames leave, close the session and the log, write `<out>/<process>.json`."""
+    """Let the last frames leave, close the session, the log and write `<out>/<process>.json`.
+
+    The log and the summary come first-class: a session whose close fails (zenoh's "close
+    operation timed out" when a peer is stopped) is reported on stderr and re-raised only after
+    both are written, so the process still leaves a finished log and its summary."""
     time.sleep(0.1)  # let the transport send the last frames before the session closes
-    bus.close()
-    if rec is not None:
-        rec.close()
-    if out is not None:
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        summary = {**summary, "scheduling": policy(), "cpus": cpus, "zenoh_cpus": getattr(bus, "zenoh_cpus", [])}
-        (out / f"{process}.json").write_text(json.dumps(summary, indent=1))
+    err: Exception | None = None
+    try:
+        bus.close()
+    except Exception as exc:  # noqa: BLE001 -- reported below, after the log and summary
+        err = exc
+        print(f"{process}: closing the zenoh session failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    try:
+        if rec is not None:
+            rec.close()
+    finally:
+        if out is not None:
+            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+            summary = {**summary, "scheduling": policy(), "cpus": cpus, "zenoh_cpus": getattr(bus, "zenoh_cpus", [])}
+            (out / f"{process}.json").write_text(json.dumps(summary, indent=1))
+    if err is not None:
+        raise err
+
+
+def end_code(process: str, stopped: bool, done: bool, t: float, duration: float) -> int:
+    """The exit code of a process whose loop ended: 0 at the run's end (done, or within the last
+    0.1 s: a real-time process may miss the very last frame), 130 when stopped by a signal, else
+    the plant (the clock) went away mid-flight: said on stderr and 3, so that a supervisor
+    cannot take it for a finished run (it exited 0 silently)."""
+    if done or t >= duration - 0.1:
+        return 0
+    if stopped:
+        return 130
+    print(f"{process}: the plant went away at t = {t:.3f} s, before the run's end ({duration:g} s)",
+          file=sys.stderr, flush=True)
+    return 3

@@ -341,12 +341,17 @@ def run(args: argparse.Namespace) -> int:
             # machine: yielding beat spinning (RTF 2.0 -> 2.8 here), napping in time.sleep and
             # parking in zenoh's blocking recv (a wake-up per frame: 2.2) (tools/sil.py pins
             # plant and onboard to different CPUs, which adds to it)
+            wall_next = time.monotonic() + 1.0
             while not stop.is_set() and not node.done:
                 if not node.pump():
                     os.sched_yield()
                 if args.progress and node.k * DT >= next_progress:
-                    print(f"plant: t = {node.k * DT:.0f} s", flush=True)
+                    print(f"plant: t = {node.k * DT:.1f} s", flush=True)
                     next_progress += 5.0
+                elif args.progress and node.k % 1000 == 0 and time.monotonic() > wall_next:
+                    # also once per wall second: the launcher's stall watch reads these lines
+                    print(f"plant: t = {node.k * DT:.1f} s", flush=True)
+                    wall_next = time.monotonic() + 1.0
         else:
             t0 = time.perf_counter()
             node.t_wall0 = t0

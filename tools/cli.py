@@ -3,6 +3,10 @@
 Each subcommand lives in its own module exposing `add_arguments(parser)` and `run(args) -> int`;
 this table is the one place that lists them. Modules are imported only when their command runs,
 so `geol1 --help` stays fast and a heavy dependency (zenoh, viser) loads only where needed.
+
+Bad input (a `ValueError`, which `geol1.config.ConfigError` is, or an `OSError` such as a missing
+file) ends a command with one line, `geol1 <command>: error: <message>` (the message names the
+field), and exit code 1; `GEOL1_DEBUG=1` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -10,7 +14,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
+
+DEBUG_ENV = "GEOL1_DEBUG"  # "1": let errors raise with their traceback
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -71,6 +78,17 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `geol1 log info ... | head`: the reader left; nothing to report
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
+    except (ValueError, OSError) as exc:  # bad input (ConfigError is a ValueError): one clear line
+        if os.environ.get(DEBUG_ENV) == "1":
+            raise
+        print(f"geol1 {name}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

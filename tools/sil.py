@@ -323,13 +323,24 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     if link:
         common += ["--link", link]
     ep = f"tcp/127.0.0.1:{port}"
+    if gcs:
+        from geol1.protocols.gcs import parse_target
+
+        parse_target(gcs)  # (a bad URL before any session is open: nothing left running)
     hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep]))  # logger + GCS bridge; the others connect here
     meta = {"scenario": sc.name, "seed": str(seed), "controller": str(controller), "link": str(link),
             "bus": "zenoh", "lockstep": str(lockstep).lower()}
-    flog = None if lockstep else FlightLog(out / "flight.mcap", meta, lockstep)
-    if flog is not None:
-        flog.attach(hub)
-    bridge = start_gcs(gcs, hub) if gcs else None
+    flog = bridge = None
+    try:
+        flog = None if lockstep else FlightLog(out / "flight.mcap", meta, lockstep)
+        if flog is not None:
+            flog.attach(hub)
+        bridge = start_gcs(gcs, hub) if gcs else None
+    except BaseException:
+        if flog is not None:
+            flog.close()
+        hub.close()
+        raise
     cmds = {
         "plant": _cmd("plant", [*common, "--connect", ep, "--progress", "--actuator-delay", str(actuator_delay),
                                 "--truth-every", "1" if truth_attitude else "4"]),
@@ -383,13 +394,16 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
                 procs[pause_after[0]].send_signal(signal.SIGSTOP)
                 paused = True
             if lockstep and stall_s and el - last_check > 1.0:
+                # the plant reports its sim time at least once per wall second once it ticks; the
+                # start-up handshake (peers connecting, under load ~8 s) gets max(stall_s, 60 s)
                 last_check = el
                 t_now = _progress_time(out / "plant.log")
                 if t_now != sim_t:
                     sim_t, sim_t_since = t_now, el
-                elif el - sim_t_since > stall_s:
-                    at = "before its first progress line" if sim_t is None else f"at t = {sim_t:.0f} s"
-                    failure = (f"lockstep stalled: the plant's sim time has not advanced for {stall_s:.0f} s "
+                elif el - sim_t_since > (stall_s if sim_t is not None else max(stall_s, STARTUP_S)):
+                    at = "before its first tick" if sim_t is None else f"at t = {sim_t:.1f} s"
+                    waited = stall_s if sim_t is not None else max(stall_s, STARTUP_S)
+                    failure = (f"lockstep stalled: the plant's sim time has not advanced for {waited:.0f} s "
                                f"of wall time ({at}); a process stopped answering")
                     break
             if timeout is not None and el > timeout:
@@ -493,6 +507,9 @@ def merge_process_logs(out: Path, meta: dict) -> int:
     for p in srcs:
         p.unlink()
     return n
+
+
+STARTUP_S = 60.0  # s of wall time the lockstep stall watch allows the start-up handshake
 
 
 def _progress_time(path: Path) -> float | None:
@@ -644,7 +661,50 @@ def open_dashboard(out: Path, args: argparse.Namespace) -> Any:
         return None
 
 
+def check_run(args: argparse.Namespace) -> None:
+    """Everything a run would reject, before any process starts or any directory is made: the
+    flags' values, the `--gcs` URL, and the scenario's role sections, checked by building the
+    three nodes on a throwaway in-process network (the very constructors the plant, onboard and
+    ground processes run, so a bad `[plant]` section is not found only in the plant's log).
+    Raises ValueError (ConfigError) naming the flag or field."""
+    from geol1.ground.node import GroundNode
+    from geol1.ground.node import config_from_dict as ground_cfg
+    from geol1.onboard.node import OnboardNode, link_factory
+    from geol1.onboard.node import config_from_dict as onboard_cfg
+    from geol1.protocols.bus import InProcNetwork
+    from geol1.scenario import load_scenario
+    from geol1.sim_plant.node import PlantNode, plant_from_scenario
+
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration: must be a positive number of seconds, got {args.duration}")
+    if args.seed < 0:
+        raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    if args.actuator_delay < 0:
+        raise ValueError(f"--actuator-delay: must be >= 0 ticks, got {args.actuator_delay}")
+    if args.stall_timeout is not None and not args.stall_timeout >= 0:
+        raise ValueError(f"--stall-timeout: must be >= 0 s (0: off), got {args.stall_timeout}")
+    if not 0 <= int(args.rt_priority or 0) <= 99:
+        raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {args.rt_priority}")
+    if args.gcs:
+        from geol1.protocols.gcs import parse_target
+
+        parse_target(args.gcs)
+    sc = load_scenario(args.scenario)
+    raw = sc.section("onboard")
+    if args.controller:
+        raw["controller"] = args.controller
+    dur = sc.duration if args.duration is None else float(args.duration)
+    _, links = link_factory(args.link, sc, args.seed)
+    net = InProcNetwork()
+    OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(raw), sc.vehicle, lockstep=True, link=links)
+    GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle, lockstep=True,
+               duration=dur, link=links)
+    PlantNode(net.bus("quad0", "plant"), plant_from_scenario(sc, args.seed), sc.vehicle, lockstep=True,
+              duration=dur, actuator_delay=args.actuator_delay)
+
+
 def run(args: argparse.Namespace) -> int:
+    check_run(args)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{args.controller or 'default'}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     lockstep = args.lockstep or args.bus == "inproc"

@@ -369,6 +369,16 @@ def test_supervisor_stops_a_stalled_lockstep(tmp_path):
     assert is_indexed(tmp_path / "run" / "flight.mcap")
 
 
+def test_stall_watch_lets_a_healthy_lockstep_finish(tmp_path):
+    """A short `stall_s` (3 s) must not stop a run that is ticking: the plant reports its sim
+    time every wall second (not only every 5 s of sim time), and the start-up handshake has its
+    own allowance (QA: `--stall-timeout 3` stopped healthy runs before their first tick)."""
+    res = run_zenoh("hover", out=tmp_path / "run", duration=5.0, lockstep=True, stall_s=3.0, timeout=240)
+    assert res["sim_time_s"] >= 5.0
+    lines = [ln for ln in (tmp_path / "run" / "plant.log").read_text().splitlines() if ln.startswith("plant: t = ")]
+    assert lines and float(lines[-1].split("=")[1].split()[0]) <= 5.0
+
+
 def test_bench_sil_writes_the_keys_the_acceptance_reads(tmp_path):
     """`geol1 bench sil --json` (tiny: 0.5 s runs, 2 repeats, no real-time part): the figures are
     there, finite and consistent (medians of the runs it lists); no speed is asserted."""

@@ -1,0 +1,59 @@
+"""Bad input on the command line ends with one clear line naming the field or flag, exit 1,
+no traceback, nothing started or left running; and the processes' end codes."""
+
+import subprocess
+import sys
+
+import pytest
+
+from geol1.protocols.shell import end_code
+from geol1.scenario import SCENARIO_DIR
+
+
+def geol1(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "geol1.tools.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _scenario(tmp_path, old, new):
+    text = (SCENARIO_DIR / "hover.toml").read_text()
+    assert old in text
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new, 1))
+    return str(p)
+
+
+@pytest.mark.parametrize("flags,field", [
+    (["--duration", "-3"], "--duration"),
+    (["--duration", "nan"], "--duration"),
+    (["--seed", "-1"], "--seed"),
+    (["--gcs", "foo"], "--gcs"),  # (it used to hang with the hub session open)
+    (["--link", "nosuch"], "link.profile"),
+    (["--controller", "pd", "--scenario", "/nonexistent/x.toml"], "no such config file"),
+])
+def test_sil_bad_flags(tmp_path, flags, field):
+    p = geol1("sil", "--headless", "--out", str(tmp_path / "run"), *flags)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("geol1 sil: error: ") and field in p.stderr
+    assert not (tmp_path / "run").exists()  # checked before anything was made or started
+
+
+def test_sil_bad_role_section_is_named_before_any_process_starts(tmp_path):
+    """A bad [onboard] value over Zenoh: found by the launcher (it once surfaced as 'plant exited
+    with code 1' and a child's traceback)."""
+    sc = _scenario(tmp_path, "[onboard]\n", "[onboard]\ndescent_rate = -1.0\n")
+    p = geol1("sil", "--headless", "--lockstep", "--scenario", sc, "--out", str(tmp_path / "run"))
+    assert p.returncode == 1 and "Traceback" not in p.stderr
+    assert "onboard.descent_rate" in p.stderr and "exited with code" not in p.stderr
+
+
+def test_log_missing_file_is_one_line(tmp_path):
+    p = geol1("log", "info", str(tmp_path / "none.mcap"))
+    assert p.returncode == 1 and "Traceback" not in p.stderr and "geol1 log: error:" in p.stderr
+
+
+def test_end_codes():
+    assert end_code("onboard", False, True, 3.0, 10.0) == 0  # done
+    assert end_code("onboard", False, False, 9.95, 10.0) == 0  # the last frame missed in real time
+    assert end_code("onboard", True, False, 3.0, 10.0) == 130  # stopped by a signal
+    assert end_code("onboard", False, False, 3.0, 10.0) == 3  # the plant went away mid-flight
