@@ -364,7 +364,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     try:
         for n in ("plant", "onboard", "ground"):
             procs[n] = subprocess.Popen(cmds[n], stdout=logs[n], stderr=subprocess.STDOUT, env=env,
-                                        start_new_session=True)
+                                        start_new_session=True, preexec_fn=_die_with_parent)
             if n in plan:
                 try:
                     os.sched_setaffinity(procs[n].pid, plan[n])
@@ -524,6 +524,20 @@ def _progress_time(path: Path) -> float | None:
             except (IndexError, ValueError):
                 return None
     return None
+
+
+def _die_with_parent() -> None:
+    """In a child before exec (Linux): SIGTERM it when the launcher dies, even by SIGKILL
+    (prctl PR_SET_PDEATHSIG), so a killed launcher leaves no process flying on; the child's
+    SIGTERM handler closes its log and summary as at a normal stop. Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+    except Exception:  # noqa: BLE001 -- best effort: the launcher's own stop still applies
+        pass
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], grace: float = 1.5) -> None:
@@ -717,6 +731,9 @@ def run(args: argparse.Namespace) -> int:
 
     dash = None if args.headless else open_dashboard(out, args)
     stop = threading.Event()
+    # SIGTERM (kill, timeout, a service manager) stops the run like Ctrl-C: every process stopped,
+    # logs finished (it once left the three processes flying on)
+    old_term = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         if args.bus == "inproc":
             if args.gcs:
@@ -741,6 +758,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"sil: interrupted; all processes stopped, logs closed in {out}/", file=sys.stderr)
         return 130
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         if dash is not None and hasattr(dash, "close"):
             dash.close()
     if stop.is_set():

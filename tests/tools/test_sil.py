@@ -379,6 +379,60 @@ def test_stall_watch_lets_a_healthy_lockstep_finish(tmp_path):
     assert lines and float(lines[-1].split("=")[1].split()[0]) <= 5.0
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                st = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(st[st.rindex(")") + 2:].split()[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        st = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return False
+    return st[st.rindex(")") + 2] not in "ZX"  # (a zombie has exited)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_killed_launcher_leaves_no_process_flying(tmp_path, sig):
+    """SIGTERM stops the run like Ctrl-C (exit 130, logs closed); even SIGKILL, which the
+    launcher cannot catch, takes its three processes down (PR_SET_PDEATHSIG): they once flew on."""
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", "sil", "--headless", "--duration", "60",
+                          "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120:
+            log = out / "plant.log"
+            if log.exists() and "peers ready" in log.read_text():
+                break
+            time.sleep(0.2)
+        kids = _children(p.pid)
+        assert len(kids) == 3
+        p.send_signal(sig)
+        p.wait(timeout=30)
+        t1 = time.monotonic()
+        while any(_running(k) for k in kids) and time.monotonic() - t1 < 10:
+            time.sleep(0.1)
+        assert not any(_running(k) for k in kids)
+        if sig == signal.SIGTERM:
+            assert p.returncode == 130 and "interrupted" in p.stdout.read()
+            assert is_indexed(out / "flight.mcap")
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for k in _children(p.pid):
+            os.kill(k, signal.SIGKILL)
+
+
 def test_bench_sil_writes_the_keys_the_acceptance_reads(tmp_path):
     """`geol1 bench sil --json` (tiny: 0.5 s runs, 2 repeats, no real-time part): the figures are
     there, finite and consistent (medians of the runs it lists); no speed is asserted."""
