@@ -44,6 +44,9 @@ from mcap.writer import CompressionType, Writer
 from geol1.protocols import keys
 from geol1.protocols.codec import Codec, frame_fields, json_schema, to_fields
 
+_BAD_NAME = "geol1.bad_frame"
+BAD_SUFFIX = ":bad_frame"  # read_log: the topic of a bus key's bad frames
+_BAD_SLOT = "\x00bad:"  # McapLogger._channels key of a topic's bad-frame channel
 _BAD_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "geol1.bad_frame",
@@ -270,15 +273,19 @@ class McapLogger:
         return sid
 
     def _channel(self, topic: str, schema: str, encoding: str, data: bytes, msg_enc: str) -> int:
-        cid = self._channels.get(topic)
+        # one channel per topic, and a second one for its bad frames (schema geol1.bad_frame):
+        # whichever kind comes first, the good frames keep their message's schema (a garbage
+        # frame seen first once typed the whole topic as bad frames)
+        slot = topic if schema != _BAD_NAME else _BAD_SLOT + topic
+        cid = self._channels.get(slot)
         if cid is None:
             sid = self._schema_id(schema, encoding, data)
             cid = self._w.register_channel(topic=topic, message_encoding=msg_enc, schema_id=sid)
-            self._channels[topic] = cid
+            self._channels[slot] = cid
         return cid
 
     def _json_channel(self, topic: str, msg_name: str) -> int:
-        cid = self._channels.get(topic)
+        cid = self._channels.get(topic if msg_name != _BAD_NAME else _BAD_SLOT + topic)
         if cid is not None:
             return cid
         sch = json_schema(msg_name) if msg_name != "geol1.bad_frame" else _BAD_SCHEMA
@@ -350,8 +357,12 @@ class McapLogger:
 
     # ---- foxglove poses ----
     def log_pose(self, name: str, t_ns: int, x: Any, q_wxyz: Any, *, vehicle: str = "",
-                 child_frame: str | None = None) -> None:
-        """A pose (position NED m, quaternion w,x,y,z body FRD -> NED) as /tf + /pose/<name>."""
+                 child_frame: str | None = None, log_ns: int | None = None) -> None:
+        """A pose (position NED m, quaternion w,x,y,z body FRD -> NED) as /tf + /pose/<name>:
+        stamped t_ns (the message's timestamp and publish time), logged at log_ns (default t_ns;
+        a real-time log's wall-clock arrival, so its poses sit on the same time axis as the
+        frames they come from)."""
+        lg = t_ns if log_ns is None else log_ns
         fm = _foxglove_messages()
         with self._lock:
             ts = fm.Timestamp(sec=int(t_ns // 1_000_000_000), nsec=int(t_ns % 1_000_000_000))
@@ -374,15 +385,15 @@ class McapLogger:
                 stat = fm.FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="ned",
                                          translation=fm.Vector3(x=0.0, y=0.0, z=0.0),
                                          rotation=fm.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0))
-                self._write(tf_id, stat.encode(), t_ns, t_ns)
+                self._write(tf_id, stat.encode(), lg, t_ns)
             tf = fm.FrameTransform(timestamp=ts, parent_frame_id="ned", child_frame_id=child,
                                    translation=pos, rotation=rot)
-            self._write(tf_id, tf.encode(), t_ns, t_ns)
+            self._write(tf_id, tf.encode(), lg, t_ns)
             pid = self._channels.get(topic)
             if pid is None:
                 pid = self._channel(topic, *self._fox_schema("PoseInFrame"), "protobuf")
             pif = fm.PoseInFrame(timestamp=ts, frame_id="ned", pose=fm.Pose(position=pos, orientation=rot))
-            self._write(pid, pif.encode(), t_ns, t_ns)
+            self._write(pid, pif.encode(), lg, t_ns)
 
     def _fox_schema(self, name: str) -> tuple[str, str, bytes]:
         s = self._fox.get(name)
@@ -408,17 +419,17 @@ class McapLogger:
             self._x[vehicle] = [d["x"], d["y"], d["z"]]
         elif name == "HIL_STATE_QUATERNION":
             x = self._x.get(vehicle, [0.0, 0.0, 0.0])
-            self._pose_if_unit("true", pub_ns, x, d["attitude_quaternion"], vehicle)
+            self._pose_if_unit("true", pub_ns, x, d["attitude_quaternion"], vehicle, log_ns)
         elif name == "GEOL1_L1_TELEMETRY":
             x = self._x.get(vehicle, [0.0, 0.0, 0.0])
-            self._pose_if_unit("reference", pub_ns, x, d["q_hat"], vehicle)
-            self._pose_if_unit("desired", pub_ns, x, d["q_d"], vehicle)
+            self._pose_if_unit("reference", pub_ns, x, d["q_hat"], vehicle, log_ns)
+            self._pose_if_unit("desired", pub_ns, x, d["q_d"], vehicle, log_ns)
 
-    def _pose_if_unit(self, name: str, t_ns: int, x: Any, q: Any, vehicle: str) -> None:
+    def _pose_if_unit(self, name: str, t_ns: int, x: Any, q: Any, vehicle: str, log_ns: int) -> None:
         n = math.sqrt(sum(v * v for v in q))
         if math.isfinite(n) and 0.5 < n < 1.5 and math.isfinite(x[0]) and math.isfinite(x[1]) \
                 and math.isfinite(x[2]):
-            self.log_pose(name, t_ns, x, [v / n for v in q], vehicle=vehicle)
+            self.log_pose(name, t_ns, x, [v / n for v in q], vehicle=vehicle, log_ns=log_ns)
 
     # ---- flushing ----
     def _maybe_flush(self) -> None:
@@ -606,6 +617,8 @@ def read_log(path: str | Path, topics: list[str] | None = None) -> Log:
     """Load a log into per-topic arrays (JSON channels: fields; protobuf pose channels: x, q).
 
     Numeric fields become float arrays (arrays of arrays become 2-D); strings stay object arrays.
+    A topic's bad frames (schema geol1.bad_frame: hex, reason) are the topic `<topic>:bad_frame`,
+    apart from its good messages.
     `topics`: only these (exact names or names ending with them)."""
     rows: dict[str, list[Any]] = defaultdict(list)
     times: dict[str, list[tuple[int, int]]] = defaultdict(list)
@@ -614,17 +627,18 @@ def read_log(path: str | Path, topics: list[str] | None = None) -> Log:
     for r in iter_records(path):
         if want is not None and not any(r.topic == w or r.topic.endswith(w) for w in want):
             continue
+        name = r.topic if r.schema != _BAD_NAME else r.topic + BAD_SUFFIX
         if r.encoding == "json":
             try:
-                rows[r.topic].append(json.loads(r.data))
+                rows[name].append(json.loads(r.data))
             except ValueError:
                 continue
         elif r.schema in ("foxglove.PoseInFrame", "foxglove.FrameTransform"):
-            rows[r.topic].append(_decode_pose(r.schema, r.data))
+            rows[name].append(_decode_pose(r.schema, r.data))
         else:
             continue
-        times[r.topic].append((r.log_time, r.publish_time))
-        schema[r.topic] = r.schema
+        times[name].append((r.log_time, r.publish_time))
+        schema[name] = r.schema
     out = {}
     for name, rs in rows.items():
         tt = np.array(times[name], dtype=np.int64).reshape(-1, 2)

@@ -619,9 +619,20 @@ def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
     s["failsafe_events"] = len(ob.get("failsafe_events", [])) + sum(1 for e in gr.get("events", []) if "lost" in e)
     s["events"] = ob.get("events", []) + [f"ground: {e}" for e in gr.get("events", [])]
     s["final_state"] = ob.get("state", "")
-    if out is not None:
-        (out / "summary.json").write_text(json.dumps(s, indent=1))
+    if out is not None:  # strict JSON: a figure that could not be computed (no samples) is null
+        (out / "summary.json").write_text(json.dumps(_json_safe(s), indent=1, allow_nan=False))
     return s
+
+
+def _json_safe(v: Any) -> Any:
+    """NaN/Inf -> None, recursively (json.dumps writes bare NaN, which is not JSON)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    return v
 
 
 def table(s: dict) -> str:

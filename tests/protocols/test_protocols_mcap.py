@@ -276,3 +276,49 @@ def test_merged_process_logs_equal_one_logger_of_every_frame(tmp_path):
     assert n == sum(len(v) for k, v in b.items() if k.startswith("geol1/"))
     times = [r.log_time for r in iter_records(tmp_path / "merged.mcap")]
     assert times == sorted(times)
+
+
+def test_a_bad_frame_first_does_not_type_the_topic(tmp_path):
+    """Garbage on a key before its first good frame: the good frames keep their message's schema
+    (channel mavlink.<MSG>), the bad one has its own channel, and read_log keeps them apart (a
+    garbage frame first once typed the whole topic as bad frames; the SIL metrics then crashed)."""
+    p = tmp_path / "f.mcap"
+    net = InProcNetwork(SimClock())
+    plant = Node(net.bus("quad0", "plant"), Codec(1, 25))
+    log = McapLogger(p, timer=False)
+    log.attach(net.bus("quad0", "logger"))
+    key = "geol1/quad0/plant/LOCAL_POSITION_NED"
+    plant.bus.publish(key, b"\xfd\x01garbage")
+    for i in range(5):
+        net.clock.set(i * 1e-2)
+        plant.send("LOCAL_POSITION_NED", time_boot_ms=i * 10, x=1.0, y=2.0, z=-1.5)
+    plant.bus.publish(key, b"more garbage")
+    log.close()
+    with open(p, "rb") as fh:
+        summ = make_reader(fh).get_summary()
+    kinds = sorted(summ.schemas[c.schema_id].name for c in summ.channels.values() if c.topic == key)
+    assert kinds == ["geol1.bad_frame", "mavlink.LOCAL_POSITION_NED"]
+    lg = read_log(p)
+    assert list(lg[key]["time_boot_ms"]) == [0, 10, 20, 30, 40] and np.all(lg[key]["x"] == 1.0)
+    assert len(lg[key + ":bad_frame"]["hex"]) == 2
+
+
+def test_poses_of_a_real_time_log_sit_on_its_log_time(tmp_path):
+    """Real time: frames are logged at their (wall-clock) arrival, stamped with the sender's
+    (sim) time; the derived poses must be logged at the frame's log time too (they were logged
+    at sim time: a 57-year log), keeping the sim time as their timestamp."""
+    p = tmp_path / "f.mcap"
+    codec = Codec(1, 25)
+    from geol1.protocols import mavlink_geol1 as d
+
+    frame = codec.encode(d.MAVLink_hil_state_quaternion_message(2_000_000, [1.0, 0.0, 0.0, 0.0],
+                                                                  0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    log = McapLogger(p, timer=False)
+    wall = 1_797_000_000 * 10**9
+    log.record("geol1/quad0/plant/HIL_STATE_QUATERNION", frame, wall, 2 * 10**9)
+    log.close()
+    with open(p, "rb") as fh:
+        recs = [(ch.topic, m.log_time, m.publish_time) for _, ch, m in make_reader(fh).iter_messages()]
+    poses = [r for r in recs if r[0] == "/pose/quad0/true"]
+    assert poses and all(lt == wall and pt == 2 * 10**9 for _, lt, pt in poses)
+    assert {lt for _, lt, _ in recs} == {wall}

@@ -57,3 +57,15 @@ def test_end_codes():
     assert end_code("onboard", False, False, 9.95, 10.0) == 0  # the last frame missed in real time
     assert end_code("onboard", True, False, 3.0, 10.0) == 130  # stopped by a signal
     assert end_code("onboard", False, False, 3.0, 10.0) == 3  # the plant went away mid-flight
+
+
+def test_summary_json_is_strict_json_when_a_figure_is_missing(tmp_path):
+    """A run shorter than the scenario's metrics_start has no error samples: the figures are
+    null in summary.json (they were bare NaN, which JSON parsers reject)."""
+    import json
+
+    out = tmp_path / "run"
+    p = geol1("sil", "--bus", "inproc", "--headless", "--duration", "0.5", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    d = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"bare {c}"))
+    assert d["pos_err_mean"] is None and d["sim_time_s"] == 0.5
