@@ -1,4 +1,6 @@
-"""`geol1 log {info,recover,export,record}`: inspect, repair, export and record MCAP logs."""
+"""`geol1 log {info,recover,merge,export,record}`: inspect, repair, merge, export and record MCAP logs.
+
+A file that is not MCAP (no magic bytes) is refused with a clear error by every action."""
 
 from __future__ import annotations
 
@@ -19,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("recover", help="rewrite a truncated log (e.g. a killed writer) into an indexed one")
     p.add_argument("file")
     p.add_argument("-o", "--output", required=True)
+    p = sub.add_parser("merge", help="merge logs (e.g. a Zenoh lockstep run's plant/onboard/ground.mcap) into one")
+    p.add_argument("files", nargs="+")
+    p.add_argument("-o", "--output", required=True)
     p = sub.add_parser("export", help="export topics' decoded fields")
     p.add_argument("file")
     p.add_argument("--topic", action="append", required=True,
@@ -34,6 +39,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str) -> None:
+    """ValueError unless `path` is a file that starts like an MCAP file (truncated ones do)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{path}: a directory, not an MCAP file")
+    with open(p, "rb") as fh:  # (a missing file: FileNotFoundError, reported by geol1's CLI)
+        head = fh.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ValueError(f"{path}: not an MCAP file (no MCAP magic bytes)")
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from geol1.protocols.mcap_log import merge
+
+    for f in args.files:
+        check_mcap(f)
+    if any(Path(args.output).resolve() == Path(f).resolve() for f in args.files):
+        raise ValueError("geol1 log merge: the output must differ from the inputs")
+    n = merge(args.files, args.output)
+    print(f"merged {n} messages from {len(args.files)} logs -> {args.output}")
+    return 0
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -160,4 +191,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"info": _info, "recover": _recover, "export": _export, "record": _record}[args.log_cmd](args)
+    if args.log_cmd in ("info", "recover", "export"):
+        check_mcap(args.file)
+    return {"info": _info, "recover": _recover, "merge": _merge, "export": _export,
+            "record": _record}[args.log_cmd](args)

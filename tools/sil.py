@@ -428,6 +428,12 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         hub.close()
         if flog is not None:
             flog.close()
+        elif failure == "interrupted":  # Ctrl-C stops within ~1 s; a merge would grow with the log
+            left = [n for n in PROCESS_LOGS if (out / f"{n}.mcap").exists()]
+            if left:
+                print(f"sil: the processes' logs are finished but not merged (interrupted): "
+                      f"geol1 log merge {' '.join(str(out / f'{n}.mcap') for n in left)} -o {out / 'flight.mcap'}",
+                      file=sys.stderr)
         else:
             merge_process_logs(out, meta)
     if failure == "interrupted":

@@ -344,10 +344,16 @@ def test_ctrl_c_stops_all_and_finishes_logs(tmp_path):
     time.sleep(1.0)
     os.killpg(p.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     rc = p.wait(timeout=30)
-    assert rc == 130, p.stdout.read().decode()[-2000:]
-    assert is_indexed(out / "flight.mcap")
+    text = p.stdout.read().decode()
+    assert rc == 130, text[-2000:]
+    # each process's log finished; the merge (which grows with the log) is left to `geol1 log merge`
     for n in ("plant", "onboard", "ground"):
-        assert (out / f"{n}.json").exists(), n
+        assert (out / f"{n}.json").exists() and is_indexed(out / f"{n}.mcap"), n
+    assert "geol1 log merge" in text and not (out / "flight.mcap").exists()
+    m = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "log", "merge",
+                        *(str(out / f"{n}.mcap") for n in ("plant", "onboard", "ground")), "-o", str(out / "flight.mcap")],
+                       capture_output=True, text=True, timeout=300)
+    assert m.returncode == 0 and is_indexed(out / "flight.mcap"), m.stderr
 
 
 def test_inproc_cpu_breakdown_accounts_for_each_node_and_the_logger(tmp_path):
