@@ -285,6 +285,7 @@ class GroundNode:
         return {"events": self.events, "onboard_statustext": self.onboard_msgs,
                 "setpoints": self.sp_seq, "link_dropped_onboard_to_ground": self.link_dropped(),
                 "mocap_stale": self.mocap_gate.n_stale, "mocap_resyncs": self.mocap_gate.n_resync,
+                "mocap_rx": self.mocap_sub.stats.as_dict(),
                 "exec_p50_us": float(np.percentile(e, 50)) if e.size else 0.0,
                 "exec_p99_us": float(np.percentile(e, 99)) if e.size else 0.0}
 

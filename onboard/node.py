@@ -634,7 +634,15 @@ class SilBackend:
     def read_imu(self, timeout: float) -> ImuSample | None:
         # HIL_SENSOR's leading fields: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro
         if timeout <= 0:  # (the nodes' path: the frame's values, no message object)
+            n_bad = self.imu_sub.stats.invalid
             v = self.imu_sub.poll_values(self._Sensor)
+            if v is None and self.sim_time and self.imu_sub.stats.invalid > n_bad:
+                # lockstep: the plant's sample for the next tick arrived non-finite (dropped by the
+                # codec as invalid); the tick runs on a NaN sample -> motors safe + STATUSTEXT
+                # (the issue's IMU failsafe), and the lockstep goes on instead of waiting for ever
+                us = int(round(self.t * 1e6)) + 1000
+                self.t = us * 1e-6
+                return _tnew(ImuSample, (self.t, _NAN3, _NAN3, round(us / 1000.0)))
         else:
             m = self.imu_sub.recv(timeout)
             v = None if m is None else (m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
@@ -919,9 +927,17 @@ class OnboardNode:
             "setpoints_stale": self.core.sp_gate.n_stale, "setpoint_resyncs": self.core.sp_gate.n_resync,
             "mocap_stale": self.core.mocap_gate.n_stale, "mocap_resyncs": self.core.mocap_gate.n_resync,
             "nonfinite_outputs": self.core.n_bad_outputs,
+            "imu_rx": _rx(self.backend, "imu_sub"), "command_rx": _rx(self, "cmd_sub"),
+            "gcs_command_rx": _rx(self, "gcs_cmd_sub"),
             "ground_held_ticks": self.ground_held_ticks,
             **self.stats.summary(),
         }
+
+
+def _rx(owner: Any, name: str) -> dict:
+    """A subscription's receive counts (RxStats.as_dict: malformed, invalid, ... frames), or {}."""
+    stats = getattr(getattr(owner, name, None), "stats", None)  # (MsgSubscription: decode verdicts)
+    return stats.as_dict() if stats is not None else {}
 
 
 class LoopStats:

@@ -99,6 +99,7 @@ class PlantNode:
         self.t_wall0: float | None = None
         self.t_wall1: float | None = None
         self.misses = 0
+        self.slips: list[tuple[float, float]] = []  # real time: (sim t s, wall s given up) per re-anchoring
         self.periods: list[float] = []
         self.exec_s: list[float] = []
         self.bad_actuators = 0
@@ -276,7 +277,9 @@ class PlantNode:
         wall = (self.t_wall1 or time.perf_counter()) - (self.t_wall0 or time.perf_counter())
         sim = self.k * DT
         out = {"ticks": self.k, "sim_time_s": sim, "wall_time_s": wall, "rtf": sim / wall if wall > 0 else 0.0,
-               "actuator_frames": self.n_act, "bad_actuator_frames": self.bad_actuators}
+               "actuator_frames": self.n_act, "bad_actuator_frames": self.bad_actuators,
+               "actuator_rx": self.act_sub.stats.as_dict(),
+               "slips": len(self.slips), "slipped_s": sum(d for _, d in self.slips)}
         if self.periods:
             p = np.asarray(self.periods) * 1e6
             e = np.asarray(self.exec_s) * 1e6
@@ -284,6 +287,9 @@ class PlantNode:
                        jitter_p99_us=float(np.percentile(np.abs(p - 1e3), 99)),
                        period_p50_us=float(np.percentile(p, 50)), exec_p99_us=float(np.percentile(e, 99)))
         return out
+
+
+SLIP_S = 0.05  # s: a real-time plant further behind than this re-anchors its clock (PlantNode.slips)
 
 
 def plant_from_scenario(sc: Any, seed: int) -> Any:
@@ -364,6 +370,15 @@ def run(args: argparse.Namespace) -> int:
                     time.sleep(1e-4)
                 while (now := time.perf_counter()) < deadline:
                     pass
+                if now - deadline > SLIP_S:  # stalled (SIGSTOP, a host hiccup): real time resumes from
+                    # now instead of racing through the backlog (sim time then ran ahead of the wall
+                    # clock and the others' setpoints fell behind: a false setpoint-loss failsafe)
+                    node.slips.append((node.k * DT, now - deadline))
+                    print(f"plant: {now - deadline:.3f} s behind real time at t = {node.k * DT:.3f} s: "
+                          f"resuming from now (not catching up)", flush=True)
+                    node.misses += 1
+                    t0 += now - deadline
+                    deadline = now
                 if last_start is not None:
                     per = now - last_start
                     node.periods.append(per)

@@ -625,6 +625,12 @@ def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
     s["failsafe_events"] = len(ob.get("failsafe_events", [])) + sum(1 for e in gr.get("events", []) if "lost" in e)
     s["events"] = ob.get("events", []) + [f"ground: {e}" for e in gr.get("events", [])]
     s["final_state"] = ob.get("state", "")
+    # frames received but dropped as malformed, bad CRC, unknown, unsigned, badly signed, replayed
+    # or invalid (NaN/out of range), per stream (each process's summary has the full counts)
+    bad = ("malformed", "bad_crc", "unknown_id", "unsigned", "bad_signature", "replayed", "invalid")
+    s["rx_errors"] = {name: sum(int(rx.get(k, 0)) for k in bad) for name, rx in (
+        ("onboard_imu", ob.get("imu_rx", {})), ("onboard_commands", ob.get("command_rx", {})),
+        ("ground_mocap", gr.get("mocap_rx", {})), ("plant_actuators", pl.get("actuator_rx", {})))}
     if out is not None:  # strict JSON: a figure that could not be computed (no samples) is null
         (out / "summary.json").write_text(json.dumps(_json_safe(s), indent=1, allow_nan=False))
     return s

@@ -286,6 +286,37 @@ def test_future_stamped_mocap_does_not_freeze_the_ground(tmp_path):
     assert metrics(tmp_path / "run", 3.0)["pos_err_max"] < 0.05 and res["onboard"]["state"] == "FLYING"
 
 
+def test_nonfinite_imu_frame_in_lockstep_turns_motors_off_without_a_stall(tmp_path):
+    """One HIL_SENSOR with a NaN accelerometer value (CRC-correct: the codec drops it as invalid)
+    in place of the plant's sample of a tick: the onboard runs that tick on a non-finite sample
+    (motors off + critical STATUSTEXT, the issue's IMU failsafe) and the lockstep goes on (it used
+    to wait for ever for the dropped sample)."""
+    state = {}
+
+    def corrupt(t, nodes):
+        p = nodes["plant"]
+        if abs(t - 0.5) < 1e-9 and "pub" not in state:
+            state["pub"] = orig = p.bus.publish
+
+            def publish(key, frame, t_pub=None):
+                if key.endswith("/HIL_SENSOR") and "done" not in state:
+                    state["done"] = True
+                    us = int(round(t_pub * 1e6))
+                    frame = p.node.codec.encode_fields(p.M.MAVLink_hil_sensor_message, us, math.nan, 0.0, -9.8,
+                                                       0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0x3F, 0)
+                return orig(key, frame, t_pub)
+
+            p.bus.publish = publish
+
+    res, s = fly(tmp_path, "hover", duration=1.0, link="ideal", faults=corrupt)
+    assert res["sim_time_s"] == 1.0 and res["onboard"]["ticks"] >= 1000  # no stall
+    assert res["onboard"]["imu_rx"]["invalid"] == 1 and s["rx_errors"]["onboard_imu"] == 1
+    assert any("IMU sample non-finite: motors off" in e for e in res["onboard"]["failsafe_events"])
+    assert res["onboard"]["state"] == "DISARMED"
+    last = json.loads(payloads(tmp_path / "run")["geol1/quad0/onboard/HIL_ACTUATOR_CONTROLS"][-1][1])
+    assert last["controls"][:4] == [0.0, 0.0, 0.0, 0.0] and last["mode"] == 0
+
+
 def test_setpoint_stream_back_recovers(tmp_path):
     sc = _failsafe_scenario(tmp_path, setpoint_timeout=0.2, hold_time=2.0)
 
