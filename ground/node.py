@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
 from geol1.protocols.keys import PEER_BITS
+from geol1.protocols.statustext import Joiner
 
 from geol1.config import from_dict, positive, require
 from geol1.so3 import quat_from_entries
@@ -133,6 +134,7 @@ class GroundNode:
         self.done = False
         self.last_mocap: tuple[int, list, tuple] | None = None  # (time_usec, q, x) floats
         self.mocap_gate = NewestGate()  # newest mocap frame by its time (protocols.freshness)
+        self.text_joiner = Joiner()  # the onboard's chunked STATUSTEXT
         self.exec_s: list[float] = []
         self.keys = {n: bus.key(n) for n in ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT",
                                               "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
@@ -223,9 +225,11 @@ class GroundNode:
             self.fs = self.vf.filter_step_fast(self.fs, us * 1e-6, x, self.fcfg)[0]
         for sub in self.rx_subs:
             for msg in sub.drain():
-                if msg.msgname == "STATUSTEXT":
-                    txt = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else str(msg.text)
-                    self.onboard_msgs.append(f"{self.t_now:.3f} {txt.rstrip(chr(0))}")
+                if msg.msgname == "STATUSTEXT":  # (MAVLink 2 chunks joined: protocols.statustext)
+                    whole = self.text_joiner.add(self.t_now, msg.severity, msg.text, getattr(msg, "id", 0),
+                                                 getattr(msg, "chunk_seq", 0))
+                    if whole is not None:
+                        self.onboard_msgs.append(f"{whole[0]:.3f} {whole[2]}")
         if self.lockstep:
             run_ctl = j % self.cfg.period == 0
         else:  # real time: every second mocap frame, whatever its phase

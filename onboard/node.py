@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
+from geol1.protocols.statustext import chunks
 from geol1.protocols.keys import PEER_BITS
 
 from geol1.config import ConfigError, from_dict, positive, require
@@ -698,6 +699,7 @@ class OnboardNode:
         from geol1.protocols.codec import MSG_CLASSES, Codec
 
         self.bus = bus
+        self._text_id = 0  # STATUSTEXT id of the last chunked text (1..65535)
         self.node = Node(bus, codec or Codec(system_id=1, component_id=1))
         self.cfg = cfg
         self.vehicle = vehicle
@@ -766,6 +768,13 @@ class OnboardNode:
             t_pub = self.core.sm.last_imu
         if self.rec is not None:
             self.rec.record(key, frame, int(round(t_pub * 1e9)) if self.lockstep else None, int(round(t_pub * 1e9)))
+
+    def statustext(self, severity: int, text: str, t: float | None) -> None:
+        """An event's text as STATUSTEXT, in MAVLink 2 chunks when longer than 50 bytes
+        (protocols.statustext; it was cut at 50, losing the reason)."""
+        self._text_id = self._text_id % 0xFFFF + 1
+        for part, msg_id, seq in chunks(text, self._text_id):
+            self.publish(self._M.MAVLink_statustext_message(severity, part, msg_id, seq), t)
 
     def heartbeat(self, t: float) -> None:
         st = self.core.sm.state
@@ -852,7 +861,7 @@ class OnboardNode:
             for e in out.events:
                 self.events.append(e)
                 if e.severity is not None:
-                    self.publish(self._M.MAVLink_statustext_message(e.severity, e.text()[:50].encode(), 0, 0), None)
+                    self.statustext(e.severity, e.text(), None)
 
     def _tick(self, imu: ImuSample, k: int, t: float, truth) -> None:
         core = self.core
@@ -885,7 +894,7 @@ class OnboardNode:
         for e in out.events:
             self.events.append(e)
             if e.severity is not None:
-                self.publish(self._M.MAVLink_statustext_message(e.severity, e.text()[:50].encode(), 0, 0), t)
+                self.statustext(e.severity, e.text(), t)
         if tel_tick and out.tel is not None:
             d = out.tel
             self.publish_fields(

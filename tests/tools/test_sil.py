@@ -235,6 +235,9 @@ def test_setpoint_loss_holds_then_descends_then_disarms(tmp_path):
     onboard = payloads(tmp_path / "run")
     texts = [json.loads(d)["text"] for _, d in onboard["geol1/quad0/onboard/STATUSTEXT"]]
     assert any("FAILSAFE_HOLD" in t for t in texts)
+    # the whole reason reached the ground (MAVLink 2 chunks, joined; it was cut at 50 bytes)
+    assert any("FLYING -> FAILSAFE_HOLD (setpoint stream lost > 0.3 s: holding level at hover thrust)" in m
+               for m in res["ground"]["onboard_statustext"]), res["ground"]["onboard_statustext"]
     last = json.loads(onboard["geol1/quad0/onboard/HIL_ACTUATOR_CONTROLS"][-1][1])
     assert last["controls"][:4] == [0.0, 0.0, 0.0, 0.0] and last["mode"] == 0
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from geol1.frames import R_ned_to_up, ned_to_up
+from geol1.protocols.statustext import Joiner
 from geol1.so3 import Psi as psi_of
 from geol1.so3 import R_to_quat, quat_to_R
 
@@ -218,6 +219,14 @@ def _text_of(v: object) -> str:
     return str(v).split("\0", 1)[0].strip()
 
 
+def _int0(v: object) -> int:
+    try:
+        f = float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return 0
+    return int(f) if math.isfinite(f) else 0
+
+
 def events_of(topics: Topics) -> tuple[list[Event], list[Event]]:
     """(state/failsafe markers, STATUSTEXT log) from HEARTBEAT and STATUSTEXT topics."""
     markers: list[Event] = []
@@ -229,9 +238,15 @@ def events_of(topics: Topics) -> tuple[list[Event], list[Event]]:
         arr = topics[topic]
         name = msg_name(topic)
         if name == "STATUSTEXT" and "text" in arr:
-            sev = arr.get("severity", np.full(len(arr["t"]), 6))
-            for t, text, s in zip(arr["t"], arr["text"], sev):
-                ev = Event(float(t), "status", f"[{process_name(topic)}] {_text_of(text)}", int(s))
+            n = len(arr["t"])
+            sev = arr.get("severity", np.full(n, 6))
+            ids, seqs = arr.get("id", np.zeros(n)), arr.get("chunk_seq", np.zeros(n))
+            joiner = Joiner()  # MAVLink 2 chunks of a long text, joined (protocols.statustext)
+            for t, text, s, i, q in zip(arr["t"], arr["text"], sev, ids, seqs):
+                whole = joiner.add(float(t), int(s), _text_of(text), _int0(i), _int0(q))
+                if whole is None:
+                    continue
+                ev = Event(whole[0], "status", f"[{process_name(topic)}] {whole[2]}", whole[1])
                 status.append(ev)
                 low = ev.text.lower()
                 if any(w in low for w in _FAILSAFE_WORDS):

@@ -213,7 +213,7 @@ USED_FIELDS: dict[str, tuple[str, ...]] = {
     "GEOL1_LOOP_TIMING": ("process", "period_p99_us", "period_p50_us", "deadline_misses"),
     "GEOL1_LINK_STATS": ("link", "delay_p99_us", "delay_p50_us", "dropped"),
     "HEARTBEAT": ("base_mode", "system_status", "custom_mode"),
-    "STATUSTEXT": ("severity", "text"),
+    "STATUSTEXT": ("severity", "text", "id", "chunk_seq"),
     "COMMAND_ACK": ("command", "result"),
 }
 #: the message names the views use
