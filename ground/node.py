@@ -337,10 +337,16 @@ def run(args: argparse.Namespace) -> int:
                       link=link_factory(args.link, sc, args.seed)[1], recorder=rec)
     try:
         last = 0.0
+        t_wait0 = next_note = time.monotonic()
         while not stop.is_set() and node.j < 0 and node.last_mocap is None:
             if time.monotonic() - last > 0.02:
                 node.startup_heartbeat()
                 last = time.monotonic()
+            if last - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
+                next_note = last
+                print(f"ground: waiting {last - t_wait0:.0f} s for the plant's first mocap frame "
+                      f"(heard from: {', '.join(n for n, b in PEER_BITS.items() if node.peers & b and n != 'ground') or 'nobody'})",
+                      flush=True)
             if node.pump():
                 break
             time.sleep(2e-4)

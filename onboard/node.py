@@ -700,6 +700,7 @@ class OnboardNode:
 
         self.bus = bus
         self._text_id = 0  # STATUSTEXT id of the last chunked text (1..65535)
+        self._heard: set[str] = set()  # start-up: processes whose HEARTBEAT arrived
         self.node = Node(bus, codec or Codec(system_id=1, component_id=1))
         self.cfg = cfg
         self.vehicle = vehicle
@@ -781,10 +782,17 @@ class OnboardNode:
         base = MAV_MODE_FLAG_SAFETY_ARMED if self.core.sm.armed else 0
         self.publish(self._M.MAVLink_heartbeat_message(2, 0, base, self.peers, MAV_STATE[st], 3), t)
 
+    def heard(self) -> set[str]:
+        """The processes whose HEARTBEAT reached this one during start-up."""
+        return set(self._heard)
+
     def startup_heartbeat(self) -> None:
         """Before the first tick (wall clock): who this process has heard from (custom_mode bits)."""
         while self.hb_sub.poll() is not None:
-            bit = PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            who = self.hb_sub.last.key.split("/")[2]
+            if who != self.bus.process:
+                self._heard.add(who)
+            bit = PEER_BITS.get(who, 0)
             # the plant's bit only once zenoh routes this process's actuator frames to a
             # subscriber (sim_plant.node.PlantNode.peers_ready: no frame lost at tick 0)
             if bit != PEER_BITS["plant"] or self.bus.matched(self.bus.key("HIL_ACTUATOR_CONTROLS")):
@@ -1051,11 +1059,16 @@ def run(args: argparse.Namespace) -> int:
 def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
     """The process loop: start-up heartbeats until the plant ticks, then pump (busy-poll) to the end."""
     last_hb = 0.0
+    t_wait0 = next_note = time.monotonic()
     while not stop.is_set() and node.pending is None and node.ticks == 0:
         now = time.monotonic()
         if now - last_hb > 0.02:
             node.startup_heartbeat()
             last_hb = now
+        if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
+            next_note = now
+            print(f"onboard: waiting {now - t_wait0:.0f} s for the plant's first IMU frame "
+                  f"(heard from: {', '.join(sorted(node.heard())) or 'nobody'})", flush=True)
         if not node.pump():
             time.sleep(2e-4)
     n_end = int(round(duration / DT))

@@ -60,7 +60,9 @@ RT_PRIORITY = 20  # SCHED_FIFO priority of the real-time plant and onboard loops
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="hover", help="scenario name (hover, circle, circle-exp, step) or TOML file")
     p.add_argument("--controller", choices=("l1", "pd", "pid"), default=None, help="attitude law (default: scenario's)")
-    p.add_argument("--link", default=None, help="ground<->onboard link profile: ideal, wifi, wifi-congested, roaming")
+    p.add_argument("--link", default=None, metavar="PROFILE",
+                   help="ground<->onboard link profile: ideal, wifi, wifi-congested, roaming, or FILE.toml:NAME "
+                        "(a [link.NAME] table of a TOML file); default: the scenario's [link]")
     p.add_argument("--lockstep", action="store_true", help="sim time owned by the plant, as fast as possible")
     p.add_argument("--bus", choices=("zenoh", "inproc"), default="zenoh", help="three processes (zenoh) or one (inproc)")
     p.add_argument("--duration", type=float, default=None, help="s of sim time (default: the scenario's)")
@@ -328,7 +330,11 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
 
         parse_target(gcs)  # (a bad URL before any session is open: nothing left running)
     hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep]))  # logger + GCS bridge; the others connect here
-    meta = {"scenario": sc.name, "seed": str(seed), "controller": str(controller), "link": str(link),
+    ctl_name = controller or sc.section("onboard").get("controller", "l1")
+    from geol1.protocols.shell import link_factory
+
+    link_name = link_factory(link, sc, seed)[0].name  # (the profile the processes will use)
+    meta = {"scenario": sc.name, "seed": str(seed), "controller": str(ctl_name), "link": str(link_name),
             "bus": "zenoh", "lockstep": str(lockstep).lower()}
     flog = bridge = None
     try:
@@ -445,8 +451,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
             if lines:
                 tails.append(f"--- {n}.log:\n" + "\n".join(lines))
         raise RuntimeError(f"SIL run stopped: {failure}\n" + "\n".join(tails))
-    res: dict[str, Any] = {"wall_time_s": wall, "bus": "zenoh", "scenario": sc.name, "link": link or "scenario",
-                           "controller": controller or sc.section("onboard").get("controller", "l1")}
+    res: dict[str, Any] = {"wall_time_s": wall, "bus": "zenoh", "scenario": sc.name, "link": link_name,
+                           "controller": ctl_name}
     for n in ("plant", "onboard", "ground"):
         p = out / f"{n}.json"
         res[n] = json.loads(p.read_text()) if p.exists() else {}
@@ -660,7 +666,7 @@ def table(s: dict) -> str:
         f"{_ms(*ref) if ref else '—':>20s}",
         f"  {'Psi mean [std]':26s}{_ms(s.get('psi_mean'), s.get('psi_std')):>20s}"
         f"{(format(paper['psi_' + c], '.4f') if 'psi_' + c in paper else '—'):>20s}",
-        f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall (RTF {s['rtf']:.2f}); "
+        f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall with start-up (the loop's RTF {s['rtf']:.2f}); "
         f"link dropped {s['link_dropped']}; failsafe events {s['failsafe_events']}; final state {s['final_state']}",
     ]
     if not s["lockstep"]:
