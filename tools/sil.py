@@ -119,13 +119,17 @@ class FlightLog:
         """Record one frame (an in-process network's tap calls this directly: no Sample)."""
         if not (t_pub >= 0.0):
             return
-        pub = int(round(t_pub * 1e9))
+        # lockstep: log and publish time = the sender's sim time; real time: both the logger's
+        # wall clock at arrival (one clock: the senders' stamps mix the plant's sim time with the
+        # ground's wall clock, which made a 57-year timeline; each message's own time field
+        # still carries its sender's time)
+        pub = int(round(t_pub * 1e9)) if self.lockstep else None
         if self.timed:
             c = time.thread_time()
-            self.log.record(key, frame, pub if self.lockstep else None, pub)
+            self.log.record(key, frame, pub, pub)
             self.cpu_s += time.thread_time() - c
         else:
-            self.log.record(key, frame, pub if self.lockstep else None, pub)
+            self.log.record(key, frame, pub, pub)
 
     def attach(self, bus: Any) -> Any:
         net = getattr(bus, "net", None)
@@ -748,7 +752,10 @@ def check_run(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_run(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{args.controller or 'default'}-{time.strftime('%Y%m%d-%H%M%S')}"
+    from geol1.scenario import load_scenario
+
+    ctl = args.controller or load_scenario(args.scenario).section("onboard").get("controller", "l1")
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{ctl}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     lockstep = args.lockstep or args.bus == "inproc"
     if args.bus == "inproc" and not args.lockstep:

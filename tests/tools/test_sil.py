@@ -191,6 +191,13 @@ def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
     assert res["sim_time_s"] >= 1.5
     # the ground's 125 Hz in real time: every second mocap frame (it once ran at 250 Hz)
     assert 0.5 * 125 * 1.5 < res["ground"]["setpoints"] < 1.15 * 125 * 1.5
+    # one clock in a real-time log (the logger's): the senders' stamps mixed sim and wall time
+    from geol1.protocols.mcap_log import read_log
+
+    lg = read_log(tmp_path / "rt" / "flight.mcap")
+    lo = min(min(tp.t.min(), tp.t_pub.min()) for tp in lg.topics.values())
+    hi = max(max(tp.t.max(), tp.t_pub.max()) for tp in lg.topics.values())
+    assert 1.5 <= hi - lo < 60.0
     probe = "import sys; from geol1.protocols.rt import try_realtime; sys.exit(0 if try_realtime(20) else 1)"
     granted = subprocess.run([sys.executable, "-c", probe]).returncode == 0  # does this OS permit it?
     for n in ("plant", "onboard"):
