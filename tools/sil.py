@@ -374,7 +374,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     try:
         for n in ("plant", "onboard", "ground"):
             procs[n] = subprocess.Popen(cmds[n], stdout=logs[n], stderr=subprocess.STDOUT, env=env,
-                                        start_new_session=True, preexec_fn=_die_with_parent)
+                                        start_new_session=True, preexec_fn=die_with_parent)
             if n in plan:
                 try:
                     os.sched_setaffinity(procs[n].pid, plan[n])
@@ -542,7 +542,7 @@ def _progress_time(path: Path) -> float | None:
     return None
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In a child before exec (Linux): SIGTERM it when the launcher dies, even by SIGKILL
     (prctl PR_SET_PDEATHSIG), so a killed launcher leaves no process flying on; the child's
     SIGTERM handler closes its log and summary as at a normal stop. Elsewhere: nothing."""
@@ -771,36 +771,41 @@ def run(args: argparse.Namespace) -> int:
     # logs finished (it once left the three processes flying on)
     old_term = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        if args.bus == "inproc":
-            if args.gcs:
-                print("sil: --gcs needs --bus zenoh (a live bus); ignored", file=sys.stderr)
-            old = signal.signal(signal.SIGINT, lambda *_: stop.set())
-            try:
-                res = run_inproc(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
-                                 duration=args.duration, out=out, truth_attitude=args.truth_attitude,
-                                 actuator_delay=args.actuator_delay, progress=progress, stop=stop)
-            finally:
-                signal.signal(signal.SIGINT, old)
-        else:
-            res = run_zenoh(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
-                            duration=args.duration, out=out, lockstep=lockstep,
-                            truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
-                            progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
-                            pin=not args.no_pin, rt_priority=args.rt_priority)
-    except RuntimeError as exc:
-        print(f"sil: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"sil: interrupted; all processes stopped, logs closed in {out}/", file=sys.stderr)
-        return 130
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
+        try:
+            if args.bus == "inproc":
+                if args.gcs:
+                    print("sil: --gcs needs --bus zenoh (a live bus); ignored", file=sys.stderr)
+                old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+                try:
+                    res = run_inproc(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
+                                     duration=args.duration, out=out, truth_attitude=args.truth_attitude,
+                                     actuator_delay=args.actuator_delay, progress=progress, stop=stop)
+                finally:
+                    signal.signal(signal.SIGINT, old)
+            else:
+                res = run_zenoh(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
+                                duration=args.duration, out=out, lockstep=lockstep,
+                                truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
+                                progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
+                                pin=not args.no_pin, rt_priority=args.rt_priority)
+        except RuntimeError as exc:
+            print(f"sil: {exc}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print(f"sil: interrupted; all processes stopped, logs closed in {out}/", file=sys.stderr)
+            return 130
+        interrupted = stop.is_set()  # (a signal after the flight ended does not void its summary)
+        s = None if interrupted else summarize(res, out, lockstep)
         if dash is not None and hasattr(dash, "close"):
             dash.close()
-    if stop.is_set():
+            dash = None
+    finally:
+        if dash is not None and hasattr(dash, "close"):
+            dash.close()
+        signal.signal(signal.SIGTERM, old_term)  # (only now: a SIGTERM while closing is handled too)
+    if interrupted:
         print("sil: interrupted; logs closed", file=sys.stderr)
         return 130
-    s = summarize(res, out, lockstep)
     print(table(s))
     print(f"sil: logs and summary in {out}/")
     return 0

@@ -69,3 +69,8 @@ def test_summary_json_is_strict_json_when_a_figure_is_missing(tmp_path):
     assert p.returncode == 0, p.stderr
     d = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"bare {c}"))
     assert d["pos_err_mean"] is None and d["sim_time_s"] == 0.5
+
+
+def test_dashboard_bad_port_is_one_line(tmp_path):
+    p = geol1("dashboard", "--demo", "--port", "99999", timeout=60)
+    assert p.returncode == 1 and "--port must be in 0..65535" in p.stderr and "Traceback" not in p.stderr

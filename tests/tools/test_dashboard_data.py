@@ -278,3 +278,19 @@ def test_decode_cache_round_trip_is_exact(flight_log, tmp_path, monkeypatch):
     assert a.summary() == b.summary()
     monkeypatch.setenv("GEOL1_DASHBOARD_CACHE", "0")
     assert source.cache_path(first.files) is None
+
+
+def test_chunked_statustext_joins_whole_in_the_event_list():
+    """MAVLink 2 chunks of a long text (a chunk may end or start with a space: the join must keep
+    it, and a full 50-byte chunk whose last byte is a space is not the last chunk)."""
+    from geol1.protocols.statustext import chunks
+
+    text = "failsafe: FLYING -> FAILSAFE_HOLD (the reason: it" + " " + "goes on past the 50-byte chunk boundary)"
+    assert text.encode()[49:50] == b" "  # the case the dashboard garbled
+    parts = chunks(text, 9)
+    n = len(parts)
+    topics = {"geol1/quad0/onboard/STATUSTEXT": {
+        "t": np.arange(n) * 1e-3, "severity": np.full(n, 2), "text": np.array([p.decode() for p, _, _ in parts], dtype=object),
+        "id": np.full(n, 9.0), "chunk_seq": np.arange(n, dtype=float)}}
+    _, status = events_of(topics)
+    assert [e.text for e in status] == [f"[onboard] {text}"] and status[0].severity == 2

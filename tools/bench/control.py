@@ -25,6 +25,7 @@ import argparse
 import json
 import math
 import time
+from pathlib import Path
 
 GAMMAS = (1e2, 1e4, 1e6, 1e8)
 TICKS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2e-3)
@@ -200,6 +201,10 @@ def print_map(m: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.n < 10 or not args.map_T > 0 or args.workers < 1:
+        raise ValueError(f"--n must be >= 10, --map-T > 0 s and --workers >= 1, got {args.n}, {args.map_T}, {args.workers}")
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        raise ValueError(f"--json {args.json}: no such directory")  # (found only after the whole run)
     res = time_ticks(args.n)
     print(f"onboard L1 tick (attitude L1 + mixer, float fast path): median {res['l1_tick_us_median']:.1f} us, "
           f"p99 {res['l1_tick_us_p99']:.1f} us")

@@ -401,6 +401,11 @@ _ALL_CPUS = os.sched_getaffinity(0)
 def run(args: argparse.Namespace) -> int:
     if args.child:
         return _child(args)
+    if not args.seconds > 0 or not args.rate > 0 or args.mcap_messages < 1:
+        raise ValueError(f"--seconds and --rate must be > 0 and --mcap-messages >= 1, got {args.seconds}, "
+                         f"{args.rate}, {args.mcap_messages}")
+    if args.cpu is not None and hasattr(os, "sched_getaffinity") and args.cpu not in os.sched_getaffinity(0):
+        raise ValueError(f"--cpu {args.cpu}: not one of this process's CPUs {sorted(os.sched_getaffinity(0))}")
     from geol1.protocols.rt import policy
 
     res: dict = {"machine_load_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count()}

@@ -118,12 +118,18 @@ def run(args: argparse.Namespace) -> int:
             f"geol1 dashboard: warning: serving on {args.host} — reachable from other hosts",
             file=sys.stderr,
         )
+    if not 0 <= args.port <= 65535:  # (viser's thread raised on it and the command hung)
+        print(f"geol1 dashboard: error: --port must be in 0..65535, got {args.port}", file=sys.stderr)
+        return 1
     try:
         server = viser.ViserServer(host=args.host, port=args.port, label="geol1", verbose=False)
     except OSError as exc:
         print(f"geol1 dashboard: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1
-    url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '') else args.host}:{args.port}/"
+    port = server.get_port()  # viser moves to the next free port when the asked one is taken
+    if port != args.port:
+        print(f"geol1 dashboard: port {args.port} is taken; serving on {port}", file=sys.stderr)
+    url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '') else args.host}:{port}/"
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

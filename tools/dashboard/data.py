@@ -243,10 +243,13 @@ def events_of(topics: Topics) -> tuple[list[Event], list[Event]]:
             ids, seqs = arr.get("id", np.zeros(n)), arr.get("chunk_seq", np.zeros(n))
             joiner = Joiner()  # MAVLink 2 chunks of a long text, joined (protocols.statustext)
             for t, text, s, i, q in zip(arr["t"], arr["text"], sev, ids, seqs):
-                whole = joiner.add(float(t), int(s), _text_of(text), _int0(i), _int0(q))
+                # the chunk as sent (a chunk's edge may be a space: stripping it merged words and
+                # made a full 50-byte chunk look like the last one); the joined text is stripped
+                raw = text.split(b"\0", 1)[0].decode("utf-8", "replace") if isinstance(text, bytes) else str(text)
+                whole = joiner.add(float(t), int(s), raw, _int0(i), _int0(q))
                 if whole is None:
                     continue
-                ev = Event(whole[0], "status", f"[{process_name(topic)}] {whole[2]}", whole[1])
+                ev = Event(whole[0], "status", f"[{process_name(topic)}] {_text_of(whole[2])}", whole[1])
                 status.append(ev)
                 low = ev.text.lower()
                 if any(w in low for w in _FAILSAFE_WORDS):

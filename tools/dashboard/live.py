@@ -51,6 +51,8 @@ class LiveDashboard:
 
 def start(out: Path, args: Any = None, port: int | None = None) -> LiveDashboard:
     """Start the dashboard on a run directory that is being written; returns its handle."""
+    from geol1.tools.sil import die_with_parent
+
     port = port or int(getattr(args, "dashboard_port", 0) or 0) or free_port()
     out = Path(out)
     log = open(out / "dashboard.log", "w")
@@ -60,6 +62,7 @@ def start(out: Path, args: Any = None, port: int | None = None) -> LiveDashboard
         stderr=subprocess.STDOUT,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
         start_new_session=True,
+        preexec_fn=die_with_parent,  # (it outlived a SIGKILLed launcher)
     )
     url = f"http://127.0.0.1:{port}/"
     print(f"sil: dashboard at {url} (log {out / 'dashboard.log'})", file=sys.stderr, flush=True)
