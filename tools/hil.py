@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -266,9 +267,9 @@ def run(args: argparse.Namespace) -> int:
     from geol1.tools.sil import summarize, table
 
     if not args.fake_navio2:
-        print("geol1 hil: only --fake-navio2 is supported here; a real board runs onboard with the "
-              "Navio2 backend (README, Hardware)")
-        return 2
+        print("geol1 hil: error: only --fake-navio2 is supported here; a real board runs onboard with the "
+              "Navio2 backend (README, Hardware)", file=sys.stderr)
+        return 1
     fail = None
     if args.fail_imu:
         chip, _, tt = args.fail_imu.partition(":")
@@ -277,8 +278,9 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             fail = None
         if chip not in ("mpu9250", "lsm9ds1") or fail is None:
-            print(f"geol1 hil: --fail-imu expects mpu9250:T or lsm9ds1:T, got {args.fail_imu!r}")
-            return 2
+            print(f"geol1 hil: error: --fail-imu expects mpu9250:T or lsm9ds1:T, got {args.fail_imu!r}",
+                  file=sys.stderr)
+            return 1
     out = Path(args.out) if args.out else Path("runs") / f"hil-{Path(args.scenario).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
 
@@ -293,8 +295,8 @@ def run(args: argparse.Namespace) -> int:
                           seed=args.seed, duration=args.duration, out=out, fail_imu=fail,
                           progress=progress, log=say)
     except (ConfigError, ValueError, OSError, RuntimeError) as exc:
-        print(f"geol1 hil: {exc}")
-        return 2 if isinstance(exc, (ConfigError, ValueError)) else 1
+        print(f"geol1 hil: error: {exc}", file=sys.stderr)  # (one line, as every geol1 command)
+        return 1
     s = summarize(res, out, True)
     s.update(res["hil"])
     (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))

@@ -67,10 +67,10 @@ def test_hil_imu_failure_mid_flight_falls_back_and_keeps_flying(tmp_path):
 def test_hil_cli_errors_are_clear(tmp_path, capsys):
     a = _args(tmp_path)
     a.fake_navio2 = False
-    assert hil.run(a) == 2
-    assert "--fake-navio2" in capsys.readouterr().out
-    assert hil.run(_args(tmp_path, fail_imu="bmi088:1")) == 2
+    assert hil.run(a) == 1  # one line "geol1 hil: error: ..." on stderr, exit 1 (as every geol1 command)
+    assert "geol1 hil: error:" in capsys.readouterr().err
+    assert hil.run(_args(tmp_path, fail_imu="bmi088:1")) == 1
     b = _args(tmp_path)
     b.scenario = "no-such-scenario"
-    assert hil.run(b) == 2
-    assert "unknown scenario" in capsys.readouterr().out
+    assert hil.run(b) == 1
+    assert "unknown scenario" in capsys.readouterr().err

@@ -89,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
 
         results = rejudge(out, names)
         if not results:
-            print(f"geol1 reproduce: no metrics.json under {out}", file=sys.stderr)
-            return 2
+            print(f"geol1 reproduce: error: no metrics.json under {out}", file=sys.stderr)
+            return 1
         quick = bool(results[0].metrics.get("quick", False))
         header_extra["quick"] = quick
     else:
@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
             results = run_cases(names, out, quick=args.quick, seed=args.seed, workers=args.workers,
                                 case_file=args.case_file, quiet=args.quiet)
         except ConfigError as exc:
-            print(f"geol1 reproduce: {exc}", file=sys.stderr)
-            return 2
+            print(f"geol1 reproduce: error: {exc}", file=sys.stderr)
+            return 1
     claims = [c for r in results for c in r.claims]
     if args.case == "all":
         from geol1.tools.reproduce.report import write_report
