@@ -195,9 +195,7 @@ def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
     from geol1.protocols.mcap_log import read_log
 
     lg = read_log(tmp_path / "rt" / "flight.mcap")
-    lo = min(min(tp.t.min(), tp.t_pub.min()) for tp in lg.topics.values())
-    hi = max(max(tp.t.max(), tp.t_pub.max()) for tp in lg.topics.values())
-    assert 1.0 <= hi - lo < 60.0  # (the 1.5 s flight, less the first frames' start-up)
+    assert all(np.array_equal(tp.t, tp.t_pub) for tp in lg.topics.values())  # publish time = log time
     probe = "import sys; from geol1.protocols.rt import try_realtime; sys.exit(0 if try_realtime(20) else 1)"
     granted = subprocess.run([sys.executable, "-c", probe]).returncode == 0  # does this OS permit it?
     for n in ("plant", "onboard"):
