@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.statustext import chunks
 from geol1.protocols.keys import PEER_BITS
+from geol1.protocols.statustext import chunks
 
 from geol1.config import ConfigError, from_dict, positive, require
 from geol1.desired import R_d_from_thrust_fast
