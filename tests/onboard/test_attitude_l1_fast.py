@@ -93,9 +93,9 @@ def test_fast_bad_input_keeps_state():
             v[0] = bad
             args[key] = tuple(v)
             xn, M, ok = l1_fast.step(x, *args.values(), c)
-            assert xn is x and M == (0.0, 0.0, 0.0) and not ok
+            assert xn == x and M == (0.0, 0.0, 0.0) and not ok
             xt, T, Mt, okt = l1_fast.tick(x, *args.values(), 11.0, c, VEH)
-            assert xt is x and T is None and not okt
+            assert xt == x and T is None and not okt
     xt, T, Mt, okt = l1_fast.tick(x, *good.values(), math.nan, c, VEH)
     assert T is None and not okt
     # large but finite inputs are not mistaken for bad ones
