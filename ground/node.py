@@ -55,7 +55,7 @@ def _clip4(a: float) -> float:
 class GroundConfig:
     """The `[ground]` section: trajectory table (ground.trajectories), position gains
     (ground.position.PositionGains), velocity_filter (ground.velocity_filter.FilterConfig),
-    period ticks (8 = 125 Hz), arm_at s (< 0: never, a GCS arms), land_at s (< 0: never),
+    period ticks (8 = 125 Hz), arm_at s (< 0: never, a GCS arms), land_at s (< 0: never; else after arm_at),
     latency_compensation (extrapolate mocap to the tick time), forward_mocap (for onboard yaw)."""
 
     trajectory: dict = field(default_factory=lambda: {"kind": "hover"})
@@ -72,6 +72,10 @@ class GroundConfig:
         require(isinstance(self.period, int) and 1 <= self.period <= 100, "period",
                 f"must be an integer number of 1 ms ticks in [1, 100], got {self.period!r}")
         positive(self.metrics_start, "metrics_start", allow_zero=True)
+        if self.land_at >= 0:  # a land command needs a vehicle in flight: after the arm and its take-off
+            require(self.arm_at < 0 or self.land_at > self.arm_at, "land_at",
+                    f"must be < 0 (never) or after arm_at ({self.arm_at} s): a land sent with the arm is "
+                    f"denied by the disarmed onboard, got {self.land_at}")
 
 
 def config_from_dict(d: dict | None, where: str = "ground") -> GroundConfig:

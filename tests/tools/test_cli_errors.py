@@ -74,3 +74,11 @@ def test_summary_json_is_strict_json_when_a_figure_is_missing(tmp_path):
 def test_dashboard_bad_port_is_one_line(tmp_path):
     p = geol1("dashboard", "--demo", "--port", "99999", timeout=60)
     assert p.returncode == 1 and "--port must be in 0..65535" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_land_at_with_the_arm_is_named(tmp_path):
+    """`land_at = 0` went out with the arm command, was denied by the still disarmed onboard and
+    the vehicle flew on without a word; now the field is refused."""
+    sc = _scenario(tmp_path, "[ground]\n", "[ground]\nland_at = 0.0\n")
+    p = geol1("sil", "--bus", "inproc", "--headless", "--scenario", sc, "--out", str(tmp_path / "run"))
+    assert p.returncode == 1 and "ground.land_at" in p.stderr and "Traceback" not in p.stderr
