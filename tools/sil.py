@@ -159,13 +159,11 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     whole logging is inside them). `log_writer`: "process" (default: `FlightLog` hands frames
     to a forked writer, `protocols.log_writer`, so the log is written on another core) or
     "inline" (`McapLogger` in this thread). The wall time (and RTF) includes closing the log."""
-    from geol1.ground.node import GroundNode
     from geol1.ground.node import config_from_dict as ground_cfg
-    from geol1.onboard.node import PEER_BITS, OnboardNode, link_factory
+    from geol1.onboard.node import PEER_BITS, link_factory
     from geol1.onboard.node import config_from_dict as onboard_cfg
     from geol1.protocols.bus import InProcNetwork
     from geol1.scenario import load_scenario
-    from geol1.sim_plant.node import PlantNode, plant_from_scenario
 
     sc = load_scenario(scenario)
     dur = sc.duration if duration is None else float(duration)
@@ -185,14 +183,7 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
         flog = FlightLog(out / "flight.mcap", meta, lockstep=True, writer=log_writer)
         flog.timed = cpu_breakdown  # (before attach: it picks the tap's function)
         flog.attach(net.bus("quad0", "logger"))
-    b_onboard = net.bus("quad0", "onboard")
-    b_ground = net.bus("quad0", "ground")
-    b_plant = net.bus("quad0", "plant")
-    onboard = OnboardNode(b_onboard, ocfg, sc.vehicle, lockstep=True, link=links, truth_attitude=truth_attitude)
-    ground = GroundNode(b_ground, gcfg, sc.vehicle, lockstep=True, duration=dur, link=links)
-    plant = PlantNode(b_plant, plant_from_scenario(sc, seed), sc.vehicle, lockstep=True, duration=dur,
-                      actuator_delay=actuator_delay,
-                      truth_every=1 if truth_attitude else 4)
+    onboard, ground, plant = build_nodes(net, sc, ocfg, gcfg, links, dur, seed, truth_attitude, actuator_delay)
     onboard.peers = ground.peers = sum(PEER_BITS.values())  # in one process everyone is connected
     nodes = {"plant": plant, "onboard": onboard, "ground": ground}
     n_end = plant.n_end
@@ -708,19 +699,34 @@ def open_dashboard(out: Path, args: argparse.Namespace) -> Any:
         return None
 
 
+def build_nodes(net: Any, sc: Any, ocfg: Any, gcfg: Any, links: Any, dur: float, seed: int,
+                truth_attitude: bool = False, actuator_delay: int = 1) -> tuple[Any, Any, Any]:
+    """(onboard, ground, plant) lockstep nodes on an in-process network (buses made in that order)."""
+    from geol1.ground.node import GroundNode
+    from geol1.onboard.node import OnboardNode
+    from geol1.sim_plant.node import PlantNode, plant_from_scenario
+
+    b_onboard = net.bus("quad0", "onboard")
+    b_ground = net.bus("quad0", "ground")
+    b_plant = net.bus("quad0", "plant")
+    onboard = OnboardNode(b_onboard, ocfg, sc.vehicle, lockstep=True, link=links, truth_attitude=truth_attitude)
+    ground = GroundNode(b_ground, gcfg, sc.vehicle, lockstep=True, duration=dur, link=links)
+    plant = PlantNode(b_plant, plant_from_scenario(sc, seed), sc.vehicle, lockstep=True, duration=dur,
+                      actuator_delay=actuator_delay, truth_every=1 if truth_attitude else 4)
+    return onboard, ground, plant
+
+
 def check_run(args: argparse.Namespace) -> None:
     """Everything a run would reject, before any process starts or any directory is made: the
     flags' values, the `--gcs` URL, and the scenario's role sections, checked by building the
     three nodes on a throwaway in-process network (the very constructors the plant, onboard and
     ground processes run, so a bad `[plant]` section is not found only in the plant's log).
     Raises ValueError (ConfigError) naming the flag or field."""
-    from geol1.ground.node import GroundNode
     from geol1.ground.node import config_from_dict as ground_cfg
-    from geol1.onboard.node import OnboardNode, link_factory
+    from geol1.onboard.node import link_factory
     from geol1.onboard.node import config_from_dict as onboard_cfg
     from geol1.protocols.bus import InProcNetwork
     from geol1.scenario import load_scenario
-    from geol1.sim_plant.node import PlantNode, plant_from_scenario
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"--duration: must be a positive number of seconds, got {args.duration}")
@@ -742,12 +748,8 @@ def check_run(args: argparse.Namespace) -> None:
         raw["controller"] = args.controller
     dur = sc.duration if args.duration is None else float(args.duration)
     _, links = link_factory(args.link, sc, args.seed)
-    net = InProcNetwork()
-    OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(raw), sc.vehicle, lockstep=True, link=links)
-    GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle, lockstep=True,
-               duration=dur, link=links)
-    PlantNode(net.bus("quad0", "plant"), plant_from_scenario(sc, args.seed), sc.vehicle, lockstep=True,
-              duration=dur, actuator_delay=args.actuator_delay)
+    build_nodes(InProcNetwork(), sc, onboard_cfg(raw), ground_cfg(sc.section("ground")), links, dur, args.seed,
+                args.truth_attitude, args.actuator_delay)
 
 
 def run(args: argparse.Namespace) -> int:
