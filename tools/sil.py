@@ -55,6 +55,19 @@ PAPER = {
 
 
 RT_PRIORITY = 20  # SCHED_FIFO priority of the real-time plant and onboard loops (run_zenoh)
+GROUND_RT_BELOW = 10  # the real-time ground runs SCHED_FIFO this much below them (ground_rt_priority)
+
+
+def ground_rt_priority(rt_priority: int) -> int:
+    """The real-time ground's SCHED_FIFO priority: below the 1 kHz loops (it must never delay a
+    plant or onboard tick) and above every normal process. Measured on the 2-core machine with
+    the dashboard open in a local Chromium (software WebGL): at normal priority the ground was
+    starved to ~110 Hz (4386-4440 setpoints in 40 s instead of 5000, tick p99 9-10 ms, once a
+    0.5 s gap that tripped the onboard's setpoint-loss failsafe), at FIFO 10 it kept 125 Hz
+    (4990-4994, tick p99 1.1-1.8 ms) and the hover error halved (0.0022-0.0029 -> 0.0011-0.0012
+    m); the plant's misses were unchanged. Its loop naps whenever idle, so it cannot starve
+    the others."""
+    return max(1, int(rt_priority) - GROUND_RT_BELOW)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,8 +91,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-pin", action="store_true",
                    help="Zenoh lockstep: leave CPU placement to the OS (default on 2-3 CPUs: plant and onboard on different ones)")
     p.add_argument("--rt-priority", type=int, default=RT_PRIORITY, metavar="N",
-                   help=f"Zenoh real time: SCHED_FIFO priority of the plant and onboard loops ({RT_PRIORITY}; 0: off; "
-                        "refused without root/CAP_SYS_NICE, the run goes on)")
+                   help=f"Zenoh real time: SCHED_FIFO priority of the plant and onboard loops ({RT_PRIORITY}; the ground "
+                        f"{GROUND_RT_BELOW} below; 0: off; refused without root/CAP_SYS_NICE, the run goes on)")
 
 
 # --- in-process ------------------------------------------------------------------------------
@@ -296,8 +309,9 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time,
     `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
     here on the 2-core machine, plant deadline misses 1.2 % -> 0.13 % and period jitter p99
-    ~890 -> ~63 us, the onboard's IMU-arrival misses 4.4 % -> 0.3 %; the ground and the
-    launcher's logger stay at normal priority. Pinning real-time FIFO loops measured worse (a
+    ~890 -> ~63 us, the onboard's IMU-arrival misses 4.4 % -> 0.3 %; the ground runs FIFO
+    below them (`ground_rt_priority`: a local browser showing the dashboard starved it), the
+    launcher's logger and the dashboard stay at normal priority. Pinning real-time FIFO loops measured worse (a
     FIFO thread then cannot move to the idle CPU), polling FIFO loops in lockstep would starve
     zenoh's threads, so each mode gets only its own measure."""
     from geol1.scenario import load_scenario
@@ -358,6 +372,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     if rt_priority and not lockstep:
         for n in ("plant", "onboard"):
             cmds[n] += ["--rt-priority", str(int(rt_priority))]
+        cmds["ground"] += ["--rt-priority", str(ground_rt_priority(rt_priority))]
     logs = {n: open(out / f"{n}.log", "w") for n in cmds}
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t_start = time.perf_counter()

@@ -17,7 +17,8 @@ import pytest
 from geol1.protocols.link import LinkProfile
 from geol1.protocols.mcap_log import is_indexed, iter_records
 from geol1.scenario import SCENARIO_DIR
-from geol1.tools.sil import cpu_plan, metrics, run_inproc, run_zenoh, summarize, zenoh_cpu_plan
+from geol1.tools.sil import (cpu_plan, ground_rt_priority, metrics, run_inproc, run_zenoh, summarize,
+                             zenoh_cpu_plan)
 
 BLACKOUT = LinkProfile(name="blackout", loss_good=1.0)
 
@@ -186,7 +187,7 @@ def test_zenoh_cpus_flag_rejects_a_bad_list():
             parse_cpus(bad, "--zenoh-cpus")
 
 
-def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
+def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_and_the_ground_below_them(tmp_path):
     res = run_zenoh("hover", out=tmp_path / "rt", duration=1.5, lockstep=False, seed=3, timeout=120)
     assert res["sim_time_s"] >= 1.5
     # the ground's 125 Hz in real time: every second mocap frame (it once ran at 250 Hz)
@@ -204,10 +205,14 @@ def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_only(tmp_path):
         if granted:
             assert res[n]["scheduling"] == "SCHED_FIFO:20"
         assert res[n]["scheduling"] in ("SCHED_FIFO:20", "SCHED_OTHER")
-    assert res["ground"]["scheduling"] == "SCHED_OTHER"  # 125 Hz, beside the 1 kHz loops
+    # the ground below the 1 kHz loops (a local browser showing the dashboard starved it)
+    glog = (tmp_path / "rt" / "ground.log").read_text()
+    assert f"ground: SCHED_FIFO {ground_rt_priority(20)}" in glog
+    assert res["ground"]["scheduling"] == (f"SCHED_FIFO:{ground_rt_priority(20)}" if granted else "SCHED_OTHER")
+    assert 1 <= ground_rt_priority(20) < 20 and ground_rt_priority(1) == 1
     assert len(res["plant"]["cpus"]) == len(os.sched_getaffinity(0))  # real time: not pinned
     off = run_zenoh("hover", out=tmp_path / "off", duration=0.5, lockstep=False, seed=3, timeout=120, rt_priority=0)
-    assert off["plant"]["scheduling"] == "SCHED_OTHER"
+    assert off["plant"]["scheduling"] == off["ground"]["scheduling"] == "SCHED_OTHER"
 
 
 def _failsafe_scenario(tmp_path, **fs) -> Path:
