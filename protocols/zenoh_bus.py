@@ -31,7 +31,17 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import zenoh
+#: zenoh's runtimes (env ZENOH_RUNTIME, RON syntax, read once when the first session opens).
+#: By default a link's socket is registered on the `net` (connected) or `acc` (accepted)
+#: runtime's reactor while its reader task runs on `rx`, so every received frame costs two
+#: thread wake-ups (the reactor's thread, then the reader's); with `acc` and `net` handed over
+#: to one single-worker `rx` runtime it costs one. Measured on the 2-core machine (busy-polled
+#: ping-pong of a HIL_SENSOR frame, `geol1 bench sil`): round trip p50 164-186 us -> 109-144 us;
+#: Zenoh lockstep RTF 3.1-3.6 -> 4.4-4.9 (30 s circle-exp). A ZENOH_RUNTIME set by the user wins.
+ZENOH_RUNTIME = "(acc: (handover: rx), net: (handover: rx), rx: (worker_threads: 1))"
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+
+import zenoh  # noqa: E402  (after ZENOH_RUNTIME: its runtimes read it)
 
 from geol1.protocols import keys
 from geol1.protocols.bus import Bus, Clock, Sample, Subscription, WallClock

@@ -436,3 +436,47 @@ def test_inproc_matched_is_true_exactly_while_a_subscription_intersects_the_key(
     assert plant.matched(key) and not plant.matched(plant.key("ATT_POS_MOCAP"))
     sub.close()
     assert not plant.matched(key)
+
+
+_RUNTIME_PROBE = r"""
+import json, os, sys, time
+from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+ep = sys.argv[1]
+a = ZenohBus("rt", "a", zenoh_config(listen=[ep]))
+b = ZenohBus("rt", "b", zenoh_config(connect=[ep]))
+sub = b.subscribe("geol1/rt/a/HEARTBEAT", latest=False)
+t0 = time.monotonic()
+while sub.poll() is None and time.monotonic() - t0 < 20:  # a frame crossed the link both ways set up
+    a.publish(a.key("HEARTBEAT"), b"x")
+    time.sleep(0.01)
+names = {open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
+print(json.dumps({"env": os.environ.get("ZENOH_RUNTIME"), "got": time.monotonic() - t0 < 20,
+                  "runtimes": sorted({n.rsplit("-", 1)[0] for n in names if "-" in n})}))
+b.close(); a.close()
+"""
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="thread names from /proc (Linux)")
+def test_zenoh_runtime_default_receives_on_one_runtime_and_a_users_setting_wins():
+    """ZenohBus sets zenoh's ZENOH_RUNTIME (acc and net handed over to rx: one thread wake-up per
+    received frame instead of two) unless the user set one; checked on a real link by the
+    threads zenoh starts (named after their runtime)."""
+    import json as _json
+
+    def probe(env_value):
+        env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+        if env_value is not None:
+            env["ZENOH_RUNTIME"] = env_value
+        out = subprocess.run([sys.executable, "-c", _RUNTIME_PROBE, f"tcp/127.0.0.1:{free_port()}"],
+                             capture_output=True, text=True, timeout=60, env=env, check=False)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return _json.loads(out.stdout.strip().splitlines()[-1])
+
+    from geol1.protocols.zenoh_bus import ZENOH_RUNTIME
+
+    ours = probe(None)
+    assert ours["got"] and ours["env"] == ZENOH_RUNTIME
+    assert "rx" in ours["runtimes"] and not {"acc", "net"} & set(ours["runtimes"]), ours
+    users = probe("()")  # the user's own (here: zenoh's defaults) is kept
+    assert users["got"] and users["env"] == "()"
+    assert {"acc", "net"} & set(users["runtimes"]), users
