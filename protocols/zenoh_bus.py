@@ -37,7 +37,8 @@ from typing import Any
 #: thread wake-ups (the reactor's thread, then the reader's); with `acc` and `net` handed over
 #: to one single-worker `rx` runtime it costs one. Measured on the 2-core machine (busy-polled
 #: ping-pong of a HIL_SENSOR frame, `geol1 bench sil`): round trip p50 164-186 us -> 109-144 us;
-#: Zenoh lockstep RTF 3.1-3.6 -> 4.4-4.9 (30 s circle-exp). A ZENOH_RUNTIME set by the user wins.
+#: Zenoh lockstep RTF 3.65-3.69 -> 3.87-4.30 (4 interleaved pairs of 30 s circle-exp runs against
+#: ZENOH_RUNTIME="()", zenoh's own defaults: +6 % median). A ZENOH_RUNTIME set by the user wins.
 ZENOH_RUNTIME = "(acc: (handover: rx), net: (handover: rx), rx: (worker_threads: 1))"
 os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
