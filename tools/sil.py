@@ -778,9 +778,18 @@ def run(args: argparse.Namespace) -> int:
     if args.bus == "inproc" and not args.lockstep:
         print("sil: --bus inproc always runs in lockstep (sim time)", file=sys.stderr)
 
+    last: list[float] = []  # (t, wall) of the previous progress line
+
     def progress(t: float, dur: float, wall: float) -> None:
+        """One line per ~5 s: sim time, wall time, and the rate since the previous line (the
+        whole-run ratio would count the start-up handshake, several seconds over Zenoh)."""
         if not args.quiet:
-            print(f"sil: t = {t:6.1f} / {dur:.0f} s  ({wall:.1f} s wall, RTF {t / max(wall, 1e-9):.2f})", flush=True)
+            if last and wall > last[1] and t >= last[0]:
+                rate = f"RTF {(t - last[0]) / (wall - last[1]):.2f} since the last line"
+            else:
+                rate = "with start-up"
+            print(f"sil: t = {t:6.1f} / {dur:.0f} s  ({wall:.1f} s wall, {rate})", flush=True)
+        last[:] = (t, wall)
 
     dash = None if args.headless else open_dashboard(out, args)
     stop = threading.Event()

@@ -553,3 +553,22 @@ def test_start_up_waits_until_every_control_frame_has_a_routed_subscriber():
     bare.publish(bare.key("HEARTBEAT"), hb, -1.0)
     ob2.startup_heartbeat()
     assert ob2.peers & PEER_BITS["plant"]
+
+
+def test_progress_lines_give_the_rate_since_the_previous_line(tmp_path):
+    """The progress RTF is the rate between two lines (it was sim time over all wall time, which
+    counts the start-up handshake); the first line says it includes the start-up."""
+    import re
+
+    p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "sil", "--bus", "inproc", "--headless",
+                        "--duration", "10.5", "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    lines = [m.groups() for m in re.finditer(r"sil: t = +([\d.]+) / \d+ s +\(([\d.]+) s wall, ([^)]*)\)", p.stdout)]
+    assert len(lines) == 2, p.stdout
+    assert lines[0][2] == "with start-up"
+    (t0, w0, _), (t1, w1, rate) = lines
+    m = re.fullmatch(r"RTF ([\d.]+) since the last line", rate)
+    assert m, rate
+    dt, dw = float(t1) - float(t0), float(w1) - float(w0)  # (wall times printed to 0.1 s: dw +- 0.1)
+    assert dt / (dw + 0.1) - 0.01 <= float(m.group(1)) <= dt / max(dw - 0.1, 1e-3) + 0.01
