@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("info", help="channels, message counts, duration, gaps")
     p.add_argument("file")
     p.add_argument("--gap-factor", type=float, default=5.0,
-                   help="report gaps longer than this many median periods (default 5)")
+                   help="report gaps longer than this many mean periods (default 5)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p = sub.add_parser("recover", help="rewrite a truncated log (e.g. a killed writer) into an indexed one")
     p.add_argument("file")
@@ -83,14 +83,16 @@ def _info(args: argparse.Namespace) -> int:
     for topic in sorted(per):
         t = np.sort(np.array(per[topic], dtype=np.int64)) / 1e9
         d = np.diff(t)
-        med = float(np.median(d)) if len(d) else float("nan")
+        # the mean period (span / intervals): a real-time log's times are arrivals at the logger,
+        # which come in bursts, so the median interval read 4096 Hz for the 1 kHz IMU stream
+        per_s = float(t[-1] - t[0]) / len(d) if len(d) else float("nan")
         gaps = []
-        if len(d) and med > 0:
-            idx = np.nonzero(d > args.gap_factor * med)[0]
+        if len(d) and per_s > 0:
+            idx = np.nonzero(d > args.gap_factor * per_s)[0]
             gaps = [(float(t[i] - t[0]), float(d[i])) for i in idx]
         rows.append({"topic": topic, "schema": schema[topic], "count": len(t),
                      "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
-                     "rate_hz": (1.0 / med) if med > 0 else None,
+                     "rate_hz": (1.0 / per_s) if per_s > 0 else None,
                      "max_gap_s": float(d.max()) if len(d) else None, "gaps": gaps})
     summary = {
         "file": args.file, "indexed": indexed, "messages": len(t_all), "channels": len(per),

@@ -225,6 +225,25 @@ def test_log_info_reports_gaps(tmp_path, capsys):
     assert len(row["gaps"]) == 1 and row["gaps"][0][1] == pytest.approx(0.5)
 
 
+def test_log_info_rate_of_bursty_arrivals_is_the_mean_rate(tmp_path, capsys):
+    """A real-time log stamps arrival at the logger, which comes in bursts: a 1 kHz stream arriving
+    20 frames at a time (20 us apart, every 20 ms) is ~1000 Hz, not 1 / median interval (50 kHz);
+    gaps are counted in mean periods (a burst's 20 ms hole is ~20 of them, a 0.5 s outage ~500)."""
+    p = tmp_path / "b.mcap"
+    log = McapLogger(p, timer=False, poses=False)
+    c = Codec()
+    for burst in range(100):
+        for j in range(20):
+            t = burst * 20_000_000 + j * 20_000 + (500_000_000 if burst >= 50 else 0)  # outage after 1 s
+            log.record("geol1/q/plant/HIL_SENSOR", c.pack("HIL_SENSOR", time_usec=burst * 20 + j), t, t)
+    log.close()
+    assert geol1_main(["log", "info", str(p), "--json", "--gap-factor", "100"]) == 0
+    row = json.loads(capsys.readouterr().out)["topics"][0]
+    span = 99 * 0.020 + 19 * 20e-6 + 0.5
+    assert row["count"] == 2000 and row["rate_hz"] == pytest.approx(1999 / span, rel=1e-6)
+    assert len(row["gaps"]) == 1 and row["gaps"][0][1] == pytest.approx(0.5 + 0.020 - 19 * 20e-6)
+
+
 def test_many_records_across_chunks_round_trip(tmp_path):
     # throughput is measured by `geol1 bench transport`; here: many chunks, nothing lost
     p = tmp_path / "many.mcap"
