@@ -313,23 +313,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                           link_help="WiFi link profile for onboard->ground (default: scenario's or ideal)")
 
 
-def _watch(bus: Any, process: str):
-    """A callable: False once `process`'s liveliness token, after being seen, has disappeared."""
-    state = {"seen": False, "gone": False}
-
-    def cb(key: str, alive: bool) -> None:
-        if alive:
-            state["seen"] = True
-        elif state["seen"]:
-            state["gone"] = True
-
-    bus.watch_alive(f"geol1/{bus.vehicle}/{process}/alive", cb)
-    return lambda: not state["gone"]
-
-
 def run(args: argparse.Namespace) -> int:
 
-    from geol1.protocols.shell import close_process, end_code, link_factory, open_process
+    from geol1.protocols.shell import close_process, end_code, link_factory, open_process, watch_peer
 
     from geol1.scenario import load_scenario
 
@@ -355,7 +341,7 @@ def run(args: argparse.Namespace) -> int:
                 break
             time.sleep(2e-4)
         idle = 0
-        plant_alive = _watch(bus, "plant")
+        plant_alive = watch_peer(bus, "plant")
         wait = getattr(node.mocap_sub.sub, "wait", None) if args.lockstep else None
         if wait is not None:
             bus.waker()

@@ -1071,18 +1071,12 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
                   f"(heard from: {', '.join(sorted(node.heard())) or 'nobody'})", flush=True)
         if not node.pump():
             time.sleep(2e-4)
+    from geol1.protocols.shell import end_code, watch_peer
+
     n_end = int(round(duration / DT))
     idle = 0
-    state = {"seen": False, "gone": False}
-
-    def cb(key: str, alive: bool) -> None:  # the run ends when the plant (the clock) is gone
-        if alive:
-            state["seen"] = True
-        elif state["seen"]:
-            state["gone"] = True
-
-    node.bus.watch_alive(f"geol1/{node.bus.vehicle}/plant/alive", cb)
-    while not stop.is_set() and node.k < n_end and not state["gone"]:
+    plant_alive = watch_peer(node.bus, "plant")  # the run ends when the plant (the clock) is gone
+    while not stop.is_set() and node.k < n_end and plant_alive():
         if node.pump():
             idle = 0
             node.stats.tick_start(time.perf_counter()) if not node.lockstep else None
@@ -1096,8 +1090,6 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
             # process steals the core the plant needs on a 2-core machine)
             if idle > 2:
                 time.sleep(5e-5)
-    if state["gone"] and node.k < n_end:
-        from geol1.protocols.shell import end_code
-
+    if not plant_alive() and node.k < n_end:
         return end_code("onboard", stop.is_set(), False, node.k * DT, duration)
     return 0

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -155,15 +156,31 @@ def close_process(bus: ZenohBus, rec: McapLogger | None, out: Path | None, proce
         raise err
 
 
-def end_code(process: str, stopped: bool, done: bool, t: float, duration: float) -> int:
+def watch_peer(bus: ZenohBus, process: str) -> Callable[[], bool]:
+    """A callable: False once `process`'s liveliness token, after being seen, has disappeared
+    (its session closed or its process died: zenoh drops the token)."""
+    state = {"seen": False, "gone": False}
+
+    def cb(key: str, alive: bool) -> None:
+        if alive:
+            state["seen"] = True
+        elif state["seen"]:
+            state["gone"] = True
+
+    bus.watch_alive(f"geol1/{bus.vehicle}/{process}/alive", cb)
+    return lambda: not state["gone"]
+
+
+def end_code(process: str, stopped: bool, done: bool, t: float, duration: float, peer: str = "plant") -> int:
     """The exit code of a process whose loop ended: 0 at the run's end (done, or within the last
     0.1 s: a real-time process may miss the very last frame), 130 when stopped by a signal, else
-    the plant (the clock) went away mid-flight: said on stderr and 3, so that a supervisor
-    cannot take it for a finished run (it exited 0 silently)."""
+    `peer` went away mid-flight (the plant, the clock; for the lockstep plant, the onboard whose
+    actuator frames it waits for): said on stderr and 3, so that a supervisor cannot take it for
+    a finished run (it exited 0 silently, or the lockstep plant waited for ever)."""
     if done or t >= duration - 0.1:
         return 0
     if stopped:
         return 130
-    print(f"{process}: the plant went away at t = {t:.3f} s, before the run's end ({duration:g} s)",
+    print(f"{process}: the {peer} went away at t = {t:.3f} s, before the run's end ({duration:g} s)",
           file=sys.stderr, flush=True)
     return 3

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import threading
 import time
@@ -40,7 +41,27 @@ from typing import Any
 #: Zenoh lockstep RTF 3.65-3.69 -> 3.87-4.30 (4 interleaved pairs of 30 s circle-exp runs against
 #: ZENOH_RUNTIME="()", zenoh's own defaults: +6 % median). A ZENOH_RUNTIME set by the user wins.
 ZENOH_RUNTIME = "(acc: (handover: rx), net: (handover: rx), rx: (worker_threads: 1))"
-os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+if not os.environ.get("ZENOH_RUNTIME", "").strip():  # (unset, or emptied: `export ZENOH_RUNTIME=`)
+    os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME
+
+
+def _runtime_error(exc: BaseException) -> ValueError | None:
+    """zenoh panics (pyo3 PanicException, not an Exception) on a ZENOH_RUNTIME it cannot parse:
+    that, as the one-line error every geol1 command gives for bad input."""
+    text = str(exc)
+    if type(exc).__name__ != "PanicException" or not any(w in text for w in ("Spanned", "RuntimeParam", "ron")):
+        return None
+    first = text.splitlines()[0] if text else type(exc).__name__
+    return ValueError(f"ZENOH_RUNTIME={os.environ.get('ZENOH_RUNTIME', '')!r} is not a zenoh runtime config "
+                      f"(RON, e.g. {ZENOH_RUNTIME!r}): {first[:300]}")
+
+
+def check_runtime_env() -> None:
+    """Refuse a ZENOH_RUNTIME zenoh would accept and then hang on: zero worker or blocking threads
+    (zenoh's threads panic one by one and the session never connects)."""
+    v = os.environ.get("ZENOH_RUNTIME", "")
+    if re.search(r"\b(worker_threads|max_blocking_threads)\s*:\s*0+\b", v):
+        raise ValueError(f"ZENOH_RUNTIME={v!r}: worker_threads and max_blocking_threads must be >= 1")
 
 import zenoh  # noqa: E402  (after ZENOH_RUNTIME: its runtimes read it)
 
@@ -200,7 +221,14 @@ class ZenohBus(Bus):
         self.clock = clock if clock is not None else WallClock()
         self.capacity = capacity
         self.alive_key = keys.alive_key(vehicle, process)
-        self.session = zenoh.open(config if config is not None else zenoh_config())
+        check_runtime_env()
+        try:
+            self.session = zenoh.open(config if config is not None else zenoh_config())
+        except BaseException as exc:  # noqa: BLE001 -- a zenoh panic is a BaseException
+            err = _runtime_error(exc)
+            if err is None:
+                raise
+            raise err from None
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._alive: set[str] = set()

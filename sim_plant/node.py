@@ -316,7 +316,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from geol1.protocols.shell import close_process, open_process
+    from geol1.protocols.shell import close_process, end_code, open_process, watch_peer
 
     from geol1.scenario import load_scenario
 
@@ -340,6 +340,8 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(1e-3)
         print("plant: stopped before tick 0" if stop.is_set() else "plant: peers ready, starting", flush=True)
         next_progress = 5.0
+        onboard_alive = watch_peer(bus, "onboard")  # lockstep: no onboard, no actuator frames, no clock
+        onboard_said = False
         if args.lockstep:
             # waiting for the onboard's actuator frame: poll and yield the core at every miss
             # (sched_yield). The frame is a transport round trip away, and what must run to
@@ -350,6 +352,8 @@ def run(args: argparse.Namespace) -> int:
             wall_next = time.monotonic() + 1.0
             while not stop.is_set() and not node.done:
                 if not node.pump():
+                    if not onboard_alive():  # (it waited for ever, silently, at full CPU)
+                        break
                     os.sched_yield()
                 if args.progress and node.k * DT >= next_progress:
                     print(f"plant: t = {node.k * DT:.1f} s", flush=True)
@@ -387,6 +391,10 @@ def run(args: argparse.Namespace) -> int:
                 last_start = now
                 node.realtime_tick()
                 node.exec_s.append(time.perf_counter() - now)
+                if not onboard_said and node.k % 100 == 0 and not onboard_alive():
+                    onboard_said = True  # real time: the physics go on (a vehicle without its controller)
+                    print(f"plant: the onboard went away at t = {node.k * DT:.3f} s; the vehicle flies on "
+                          f"without a controller", file=sys.stderr, flush=True)
                 if args.progress and node.k * DT >= next_progress:
                     print(f"plant: t = {node.k * DT:.0f} s", flush=True)
                     next_progress += 5.0
@@ -396,4 +404,4 @@ def run(args: argparse.Namespace) -> int:
         raise
     finally:
         close_process(bus, rec, out, "plant", node.summary())
-    return 0 if node.done else 130
+    return end_code("plant", stop.is_set(), node.done, node.k * DT, duration, peer="onboard")

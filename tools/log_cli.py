@@ -68,7 +68,12 @@ def _merge(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    import math
+
     import numpy as np
+
+    if not (math.isfinite(args.gap_factor) and args.gap_factor > 0):
+        raise ValueError(f"--gap-factor: a number of mean periods > 0, got {args.gap_factor}")
 
     from geol1.protocols.mcap_log import is_indexed, iter_records
 

@@ -66,8 +66,9 @@ def ground_rt_priority(rt_priority: int) -> int:
     0.5 s gap that tripped the onboard's setpoint-loss failsafe), at FIFO 10 it kept 125 Hz
     (4990-4994, tick p99 1.1-1.8 ms) and the hover error halved (0.0022-0.0029 -> 0.0011-0.0012
     m); the plant's misses were unchanged. Its loop naps whenever idle, so it cannot starve
-    the others."""
-    return max(1, int(rt_priority) - GROUND_RT_BELOW)
+    the others. Always strictly below: N - 10, at least 1; 0 (normal scheduling) for N <= 1."""
+    n = int(rt_priority)
+    return max(1, n - GROUND_RT_BELOW) if n >= 2 else 0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -372,7 +373,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     if rt_priority and not lockstep:
         for n in ("plant", "onboard"):
             cmds[n] += ["--rt-priority", str(int(rt_priority))]
-        cmds["ground"] += ["--rt-priority", str(ground_rt_priority(rt_priority))]
+        if ground_rt_priority(rt_priority):
+            cmds["ground"] += ["--rt-priority", str(ground_rt_priority(rt_priority))]
     logs = {n: open(out / f"{n}.log", "w") for n in cmds}
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t_start = time.perf_counter()
@@ -753,6 +755,9 @@ def check_run(args: argparse.Namespace) -> None:
         raise ValueError(f"--stall-timeout: must be >= 0 s (0: off), got {args.stall_timeout}")
     if not 0 <= int(args.rt_priority or 0) <= 99:
         raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {args.rt_priority}")
+    if (args.lockstep or args.bus == "inproc") and args.rt_priority not in (0, RT_PRIORITY):
+        print("sil: --rt-priority applies to real time only (lockstep loops poll: SCHED_FIFO would starve "
+              "zenoh's threads); ignored", file=sys.stderr)
     if args.gcs:
         from geol1.protocols.gcs import parse_target
 

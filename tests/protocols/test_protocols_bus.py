@@ -480,3 +480,22 @@ def test_zenoh_runtime_default_receives_on_one_runtime_and_a_users_setting_wins(
     users = probe("()")  # the user's own (here: zenoh's defaults) is kept
     assert users["got"] and users["env"] == "()"
     assert {"acc", "net"} & set(users["runtimes"]), users
+
+
+@pytest.mark.parametrize("value, want", [
+    ("(rx: (bogus: 1))", "is not a zenoh runtime config"),  # zenoh panics parsing it
+    ("garbage", "is not a zenoh runtime config"),
+    ("(rx: (worker_threads: 0))", "must be >= 1"),  # zenoh accepts it, then hangs
+    ("", None),  # emptied (`export ZENOH_RUNTIME=`): geol1's default
+])
+def test_bad_zenoh_runtime_is_one_line_naming_the_variable(value, want, tmp_path):
+    env = dict(os.environ, ZENOH_RUNTIME=value)
+    out = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "sil", "--lockstep", "--headless", "--duration",
+                          "0.2", "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=120, env=env, check=False)
+    if want is None:
+        assert out.returncode == 0, out.stderr[-2000:]
+        return
+    last = out.stderr.strip().splitlines()[-1]
+    assert out.returncode == 1 and last.startswith("geol1 sil: error: ZENOH_RUNTIME=") and want in last, out.stderr
+    assert "Traceback" not in out.stderr

@@ -209,7 +209,8 @@ def test_real_time_run_asks_for_sched_fifo_for_the_1khz_loops_and_the_ground_bel
     glog = (tmp_path / "rt" / "ground.log").read_text()
     assert f"ground: SCHED_FIFO {ground_rt_priority(20)}" in glog
     assert res["ground"]["scheduling"] == (f"SCHED_FIFO:{ground_rt_priority(20)}" if granted else "SCHED_OTHER")
-    assert 1 <= ground_rt_priority(20) < 20 and ground_rt_priority(1) == 1
+    assert ground_rt_priority(20) == 10 and ground_rt_priority(11) == 1 and ground_rt_priority(5) == 1
+    assert all(ground_rt_priority(n) < n for n in range(1, 100))  # strictly below: 0 (normal) for 1
     assert len(res["plant"]["cpus"]) == len(os.sched_getaffinity(0))  # real time: not pinned
     off = run_zenoh("hover", out=tmp_path / "off", duration=0.5, lockstep=False, seed=3, timeout=120, rt_priority=0)
     assert off["plant"]["scheduling"] == off["ground"]["scheduling"] == "SCHED_OTHER"
@@ -572,3 +573,36 @@ def test_progress_lines_give_the_rate_since_the_previous_line(tmp_path):
     assert m, rate
     dt, dw = float(t1) - float(t0), float(w1) - float(w0)  # (wall times printed to 0.1 s: dw +- 0.1)
     assert dt / (dw + 0.1) - 0.01 <= float(m.group(1)) <= dt / max(dw - 0.1, 1e-3) + 0.01
+
+
+def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
+    """Three processes started by hand (as on three machines): a SIGKILLed onboard ended the
+    plant's lockstep nowhere (it waited for the actuator frame for ever at full CPU, silently);
+    now the plant sees the onboard's liveliness token go, says so and exits 3, and the ground
+    then sees the plant go and exits 3 too."""
+    from geol1.tools.sil import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--scenario", "hover", "--lockstep", "--duration", "120", "--seed", "1"]
+    procs = {}
+    try:
+        for n, where in (("plant", ["--listen", ep, "--progress"]), ("onboard", ["--connect", ep]),
+                         ("ground", ["--connect", ep])):
+            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where,
+                                         "--out", str(tmp_path / n)], stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        t0 = time.monotonic()
+        for line in procs["plant"].stdout:  # ticking: the onboard answers
+            if "t = 1" in line or time.monotonic() - t0 > 90:
+                break
+        procs["onboard"].kill()
+        rc = {n: procs[n].wait(timeout=60) for n in ("plant", "ground")}
+        out = procs["plant"].stdout.read()
+        assert rc["plant"] == 3 and "the onboard went away" in out, out[-2000:]
+        assert rc["ground"] == 3
+        assert (tmp_path / "plant" / "plant.json").exists()  # its log and summary were finished
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()

@@ -517,7 +517,7 @@ class Dashboard:
                 rows.append(f"| {name}, run summary | {m:.4f} | {sd:.4f} | {mx_s} |")
         extra = [f"duration {s['duration_s']:.2f} s"]
         if "link_dropped" in s:
-            extra.append(f"link dropped {s['link_dropped']:.0f}")
+            extra.append(f"frames dropped or overwritten (GEOL1_LINK_STATS) {s['link_dropped']:.0f}")
         if "deadline_misses" in s:
             extra.append(f"deadline misses {s['deadline_misses']:.0f}")
         extra.append(f"failsafe events {s['failsafe_events']:.0f}")
