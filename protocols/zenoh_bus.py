@@ -49,7 +49,7 @@ def _runtime_error(exc: BaseException) -> ValueError | None:
     """zenoh panics (pyo3 PanicException, not an Exception) on a ZENOH_RUNTIME it cannot parse:
     that, as the one-line error every geol1 command gives for bad input."""
     text = str(exc)
-    if type(exc).__name__ != "PanicException" or not any(w in text for w in ("Spanned", "RuntimeParam", "ron")):
+    if type(exc).__name__ != "PanicException" or not any(w in text for w in ("SpannedError", "RuntimeParam")):
         return None
     first = text.splitlines()[0] if text else type(exc).__name__
     return ValueError(f"ZENOH_RUNTIME={os.environ.get('ZENOH_RUNTIME', '')!r} is not a zenoh runtime config "

@@ -373,8 +373,9 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     if rt_priority and not lockstep:
         for n in ("plant", "onboard"):
             cmds[n] += ["--rt-priority", str(int(rt_priority))]
-        if ground_rt_priority(rt_priority):
-            cmds["ground"] += ["--rt-priority", str(ground_rt_priority(rt_priority))]
+        g_prio = ground_rt_priority(rt_priority)
+        if g_prio:
+            cmds["ground"] += ["--rt-priority", str(g_prio)]
     logs = {n: open(out / f"{n}.log", "w") for n in cmds}
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t_start = time.perf_counter()
