@@ -89,12 +89,17 @@ class OnboardConfig:
     forwarded mocap older than this no longer corrects yaw. idle_thrust: rotor thrust fraction
     of T_max when armed on the ground. Failsafe descent (no position available): vertical
     velocity from the integrated accelerometer, descent_rate m/s, PI gains k_vz 1/s, k_vz_i 1/s^2.
-    Land detector (LANDING; `# not in paper`): an upward jolt above touchdown_jolt m/s^2 (NED
-    vertical acceleration below -touchdown_jolt; the descent itself commands ~1 m/s^2) is ground
-    contact: the velocity estimate is zeroed (the accelerometer integral cannot tell resting from
-    a steady descent) and the thrust ramps to 0 over touchdown_spool s; the ramp ends in
-    touchdown (DISARMED) unless the vehicle falls meanwhile (vertical acceleration above
-    touchdown_fall m/s^2: it was not on the ground), which resumes the descent.
+    Land detector (LANDING; `# not in paper`), two signs of ground contact: (1) an upward jolt
+    above touchdown_jolt m/s^2 (NED vertical acceleration below -touchdown_jolt; the descent
+    itself commands ~1 m/s^2), a hard touchdown; (2) for a soft one (landing gear, grass: no
+    jolt), the vehicle *still* while the descent is commanded: velocity estimate within
+    touchdown_still_vz m/s of 0 and vertical acceleration within touchdown_fall m/s^2 for
+    touchdown_still s (in the air the velocity loop's thrust deficit accelerates the vehicle
+    down within a fraction of a second, so it cannot stay still that long; PX4's land detector
+    uses the same sign). On contact the velocity estimate is zeroed (the accelerometer integral
+    cannot tell resting from a steady descent) and the thrust ramps to 0 over touchdown_spool s;
+    the ramp ends in touchdown (DISARMED) unless the vehicle falls meanwhile (vertical
+    acceleration above touchdown_fall m/s^2: it was not on the ground), which resumes the descent.
     acc_trust_accel m/s^2: commanded acceleration at which the estimator stops trusting the
     accelerometer's gravity direction (see onboard.estimator).
     `l1`, `pd`, `pid`: gain tables for the controller modules (their dataclass fields).
@@ -111,6 +116,8 @@ class OnboardConfig:
     touchdown_jolt: float = 15.0
     touchdown_spool: float = 0.5
     touchdown_fall: float = 3.0
+    touchdown_still: float = 1.0
+    touchdown_still_vz: float = 0.1
     acc_trust_accel: float = 1.0
     estimator: est.EstimatorGains = field(default_factory=est.EstimatorGains)
     failsafe: sm.FailsafeConfig = field(default_factory=sm.FailsafeConfig)
@@ -132,6 +139,11 @@ class OnboardConfig:
         positive(self.touchdown_jolt, "touchdown_jolt")
         positive(self.touchdown_spool, "touchdown_spool")
         positive(self.touchdown_fall, "touchdown_fall")
+        positive(self.touchdown_still, "touchdown_still")
+        positive(self.touchdown_still_vz, "touchdown_still_vz")
+        require(self.touchdown_still_vz < self.descent_rate, "touchdown_still_vz",
+                f"must be below descent_rate ({self.descent_rate} m/s): a descent at that rate would "
+                f"read as still, got {self.touchdown_still_vz}")
 
 
 def config_from_dict(d: dict | None, where: str = "onboard") -> OnboardConfig:
@@ -302,6 +314,7 @@ class OnboardCore:
         self.vz = 0.0  # m/s, failsafe vertical velocity (integrated accelerometer, NED: + down)
         self.vz_int = 0.0
         self.spool_t: float | None = None  # land detector: when the thrust ramp-down began (s)
+        self.still_t: float | None = None  # land detector: since when the descending vehicle is still (s)
         self.touchdown = False  # the land detector's verdict, for the next tick's state machine
         self.prev_mode = sm.Mode.OFF
         self.n_rejected_setpoints = 0
@@ -440,7 +453,7 @@ class OnboardCore:
             self.vz, self.vz_int = 0.0, 0.0
         else:  # HOLD or DESCEND: level attitude at the current heading, vertical-velocity loop
             if mode != self.prev_mode:
-                self.vz, self.vz_int, self.spool_t = 0.0, 0.0, None
+                self.vz, self.vz_int, self.spool_t, self.still_t = 0.0, 0.0, None, None
             psi = math.atan2(R[3], R[0])
             R_d = R_d_from_thrust_fast(_LEVEL_F, psi)
             Omega_d = dOmega_d = _Z3
@@ -455,12 +468,18 @@ class OnboardCore:
             a_cmd = cfg.k_vz * err + cfg.k_vz_i * self.vz_int  # m/s^2, down positive
             f = (self.f_hover - v.m * a_cmd) / max(R[8], 0.5)
             if mode == _DESCEND:  # the land detector (OnboardConfig)
-                if a_z < -cfg.touchdown_jolt:  # ground contact: the descent's velocity was arrested
+                still = imu_ok and abs(self.vz) < cfg.touchdown_still_vz and abs(a_z) < cfg.touchdown_fall
+                if not still:
+                    self.still_t = None
+                elif self.still_t is None:
+                    self.still_t = t
+                if a_z < -cfg.touchdown_jolt or (  # contact: the descent's velocity was arrested
+                        self.spool_t is None and self.still_t is not None and t - self.still_t >= cfg.touchdown_still):
                     if self.spool_t is None:
                         self.spool_t = t
                     self.vz, self.vz_int = 0.0, 0.0
                 elif self.spool_t is not None and a_z > cfg.touchdown_fall:  # falling: not on the ground
-                    self.spool_t, self.vz, self.vz_int = None, 0.0, 0.0
+                    self.spool_t, self.still_t, self.vz, self.vz_int = None, None, 0.0, 0.0
                 if self.spool_t is not None:
                     ramp = 1.0 - (t - self.spool_t) / cfg.touchdown_spool
                     f = min(f, self.f_hover * max(ramp, 0.0))

@@ -291,3 +291,17 @@ def test_mix_fast_equals_list_form_bit_for_bit(f, M1, M2, M3):
     from geol1.vehicle import mix_fast
 
     assert mix_fast(f, M1, M2, M3, V) == _mix_lists(f, M1, M2, M3, V)
+
+
+def test_land_detector_config_names_the_field():
+    """A stillness threshold at or above the descent rate would read a steady descent as
+    resting (a touchdown in the air): refused, naming the field."""
+    from geol1.config import ConfigError
+    from geol1.onboard.node import config_from_dict
+
+    assert config_from_dict({"touchdown_still_vz": 0.2, "descent_rate": 0.5}).touchdown_still_vz == 0.2
+    for bad, field in (({"touchdown_still_vz": 0.5}, "touchdown_still_vz"),
+                       ({"touchdown_still": 0.0}, "touchdown_still"),
+                       ({"touchdown_still": float("nan")}, "touchdown_still")):
+        with pytest.raises(ConfigError, match=field):
+            config_from_dict(bad)

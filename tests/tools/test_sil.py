@@ -259,23 +259,43 @@ def _truth_heights(run: Path) -> list[tuple[float, float, float]]:
             for d in (json.loads(x) for _, x in payloads(run)["geol1/quad0/plant/LOCAL_POSITION_NED"])]
 
 
-def test_land_command_touches_down_and_stays_down(tmp_path):
-    """The land detector (onboard.node, LANDING): the impact's jolt zeroes the accelerometer's
-    velocity, the thrust ramps down and the vehicle disarms on touchdown, long before the landing
-    timeout; it stays on the ground (without the detector it climbed off again, the velocity
-    integral still reading the 0.5 m/s descent)."""
+def _land(tmp_path, duration, onboard_extra="", plant_extra=""):
+    """Hover, a land command at 1 s: (result, t_land, t_touchdown, truth heights, t_contact)."""
     text = (SCENARIO_DIR / "hover.toml").read_text().replace("[ground]\n", "[ground]\nland_at = 1.0\n", 1)
-    assert "land_at = 1.0" in text
+    text = text.replace("[onboard]\n", "[onboard]\n" + onboard_extra, 1) + plant_extra
+    assert "land_at = 1.0" in text and onboard_extra in text
     sc = tmp_path / "hover-land.toml"
     sc.write_text(text)
-    res, _ = fly(tmp_path, str(sc), duration=6.0, link="ideal")
+    res, _ = fly(tmp_path, str(sc), duration=duration, link="ideal")
     ev = res["onboard"]["events"]
     t_land = next(float(e.split()[0]) for e in ev if "FLYING -> LANDING" in e)
     t_down = next(float(e.split()[0]) for e in ev if "LANDING -> DISARMED (touchdown)" in e)
     h = _truth_heights(tmp_path / "run")
     t_contact = next(t for t, z, _ in h if t > t_land and z <= 1e-9)
+    return res, t_land, t_down, h, t_contact
+
+
+def test_land_command_touches_down_and_stays_down(tmp_path):
+    """The land detector (onboard.node, LANDING): the impact's jolt zeroes the accelerometer's
+    velocity, the thrust ramps down and the vehicle disarms on touchdown, long before the landing
+    timeout; it stays on the ground (without the detector it climbed off again, the velocity
+    integral still reading the 0.5 m/s descent)."""
+    res, t_land, t_down, h, t_contact = _land(tmp_path, 6.0)
     assert t_contact < t_down < t_contact + 0.5 + 0.05  # the 0.5 s thrust ramp after the jolt
     assert max(v for t, _, v in h if t > t_land) < 0.8  # gentle: 0.5 m/s commanded (0.71 at land_at 1 s)
+    assert all(z <= 1e-9 for t, z, _ in h if t >= t_contact)  # never lifts off again
+    assert res["onboard"]["state"] == "DISARMED"
+
+
+def test_soft_touchdown_without_a_jolt_is_detected_by_stillness(tmp_path):
+    """The land detector's second sign (onboard.node, OnboardConfig): with the jolt sign off
+    (touchdown_jolt beyond any reading) and an accelerometer that does not saturate at the
+    impact (so its integral stops at ~0 m/s, as on a soft landing gear), the vehicle is still
+    while the descent is commanded: touchdown after touchdown_still (1 s) plus the 0.5 s ramp,
+    not the 15 s landing timeout; never before contact (in the air it is never still for 1 s)."""
+    res, t_land, t_down, h, t_contact = _land(tmp_path, 7.0, "touchdown_jolt = 1e6\n",
+                                              "\n[plant.imu.accel]\nrange = 1e4\n")
+    assert t_contact + 1.0 + 0.5 - 0.01 < t_down < t_contact + 1.0 + 0.5 + 0.1
     assert all(z <= 1e-9 for t, z, _ in h if t >= t_contact)  # never lifts off again
     assert res["onboard"]["state"] == "DISARMED"
 
