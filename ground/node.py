@@ -56,7 +56,11 @@ class GroundConfig:
     """The `[ground]` section: trajectory table (ground.trajectories), position gains
     (ground.position.PositionGains), velocity_filter (ground.velocity_filter.FilterConfig),
     period ticks (8 = 125 Hz), arm_at s (< 0: never, a GCS arms), land_at s (< 0: never; else after arm_at),
-    latency_compensation (extrapolate mocap to the tick time), forward_mocap (for onboard yaw)."""
+    latency_compensation (extrapolate mocap to the tick time), forward_mocap (for onboard yaw),
+    onboard_silent_after s: no onboard HEARTBEAT (1 Hz) for this long is reported (event + a
+    STATUSTEXT) and its return too; setpoints go on (`# not in paper`: zenoh's liveliness token,
+    which stops them, outlives a hung onboard loop whose session threads still run, and a
+    stopped process until the session's lease expires, 10 s by default)."""
 
     trajectory: dict = field(default_factory=lambda: {"kind": "hover"})
     position: dict = field(default_factory=dict)
@@ -67,11 +71,13 @@ class GroundConfig:
     latency_compensation: bool = True
     forward_mocap: bool = True
     metrics_start: float = 0.0
+    onboard_silent_after: float = 3.0
 
     def __post_init__(self) -> None:
         require(isinstance(self.period, int) and 1 <= self.period <= 100, "period",
                 f"must be an integer number of 1 ms ticks in [1, 100], got {self.period!r}")
         positive(self.metrics_start, "metrics_start", allow_zero=True)
+        positive(self.onboard_silent_after, "onboard_silent_after")
         if self.land_at >= 0:  # a land command needs a vehicle in flight: after the arm and its take-off
             require(self.arm_at < 0 or self.land_at > self.arm_at, "land_at",
                     f"must be < 0 (never) or after arm_at ({self.arm_at} s): a land sent with the arm is "
@@ -130,6 +136,8 @@ class GroundNode:
         self.land_sent = False
         self.onboard_alive = True
         self.onboard_seen = False
+        self.onboard_hb_t: float | None = None  # ground time (s) of the onboard's last HEARTBEAT
+        self.onboard_silent = False
         self.events: list[str] = []
         self.onboard_msgs: list[str] = []
         self.peers = 0
@@ -209,6 +217,25 @@ class GroundNode:
         frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(6, 8, 0, self.peers, 3, 3))
         self.bus.publish(self.keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
+    def _watch_heartbeats(self) -> None:
+        """The onboard's 1 Hz HEARTBEAT: its silence for `onboard_silent_after` s, and its return,
+        become events and STATUSTEXTs (GroundConfig)."""
+        while (self.hb_sub.poll()) is not None:
+            if self.hb_sub.last.key.split("/")[2] == "onboard":
+                self.onboard_hb_t = self.t_now
+                if self.onboard_silent:
+                    self.onboard_silent = False
+                    self.events.append(f"{self.t_now:.3f} onboard heard again")
+                    self._pub_tel(self.M.MAVLink_statustext_message(6, b"ground: onboard heard again", 0, 0), self.t_now)
+        if self.onboard_hb_t is None or self.onboard_silent:
+            return
+        if self.t_now - self.onboard_hb_t > self.cfg.onboard_silent_after and not self.done:
+            self.onboard_silent = True
+            self.events.append(f"{self.t_now:.3f} onboard silent: no HEARTBEAT for "
+                               f"{self.t_now - self.onboard_hb_t:.1f} s")
+            self._pub_tel(self.M.MAVLink_statustext_message(
+                2, b"ground: onboard silent (no heartbeat)", 0, 0), self.t_now)
+
     # --- the loop ---
     def pump(self) -> bool:
         m = self.mocap_sub.poll()
@@ -227,6 +254,7 @@ class GroundNode:
             x = (float(m.x), float(m.y), float(m.z))
             self.last_mocap = (us, [float(a) for a in m.q], x)
             self.fs = self.vf.filter_step_fast(self.fs, us * 1e-6, x, self.fcfg)[0]
+        self._watch_heartbeats()
         for sub in self.rx_subs:
             for msg in sub.drain():
                 if msg.msgname == "STATUSTEXT":  # (MAVLink 2 chunks joined: protocols.statustext)

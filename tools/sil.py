@@ -290,22 +290,28 @@ def _cmd(name: str, extra: list[str]) -> list[str]:
     return [sys.executable, "-m", "geol1.tools.cli", name, *extra]
 
 
+FINISH_GRACE_S = 10.0  # s: after the first process finished, how long the others may take to follow
+
+
 def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None = None, seed: int = 0,
               duration: float | None = None, out: Path, lockstep: bool = True, truth_attitude: bool = False,
               actuator_delay: int = 1, progress: Any = None, stop: threading.Event | None = None,
               kill_after: tuple[str, float] | None = None, timeout: float | None = None,
               gcs: str | None = None, stall_s: float | None = 120.0,
               pause_after: tuple[str, float] | None = None, pin: bool = True,
-              rt_priority: int = RT_PRIORITY) -> dict:
+              rt_priority: int = RT_PRIORITY, finish_grace_s: float = FINISH_GRACE_S) -> dict:
     """Start plant, onboard and ground as OS processes and supervise them.
 
     A process that exits non-zero (or dies) stops the run: the others get SIGTERM (then SIGKILL
     after 1.5 s) and RuntimeError names the culprit with the tail of its log. In lockstep a
     process that stops answering without exiting would hold the plant's clock for ever: when
     the plant's sim time has not advanced for `stall_s` wall seconds (its progress lines, every
-    5 s of sim time; None: no watchdog) the run stops the same way, "lockstep stalled".
-    `kill_after = (name, wall_s)` (tests) SIGKILLs one process after that many seconds,
-    `pause_after` SIGSTOPs it. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
+    5 s of sim time; None: no watchdog) the run stops the same way, "lockstep stalled". Once one
+    process has finished (exit 0: normally the plant, at the end of sim time), the others get
+    `finish_grace_s` to follow, else the run stops naming them (a real-time process that hung or
+    was stopped kept the launcher waiting for ever). `kill_after = (name, wall_s)` (tests)
+    SIGKILLs one process after that many wall seconds, `pause_after = (name, sim_s)` SIGSTOPs it
+    once the plant reports that sim time. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
     child is pinned right after it starts, before it opens its session, so zenoh's threads
     inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time,
     `rt_priority` > 0: the plant and the onboard run SCHED_FIFO at that priority (`--rt-priority`, with their zenoh threads) when the OS permits, unpinned: measured
@@ -391,6 +397,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
                     pass
         last_p = 0.0
         killed = paused = False
+        first_done: tuple[str, float] | None = None  # (name, wall s) of the first process to finish
         sim_t, sim_t_since = None, 0.0  # the plant's last reported sim time, and since when (wall)
         last_check = 0.0
         while True:
@@ -406,10 +413,17 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
             if all(c == 0 for c in codes.values()):
                 break
             el = time.perf_counter() - t_start
+            if first_done is None and any(c == 0 for c in codes.values()):
+                first_done = (next(n for n, c in codes.items() if c == 0), el)
+            if first_done is not None and el - first_done[1] > finish_grace_s:
+                late = ", ".join(n for n, c in codes.items() if c is None)
+                failure = (f"{late} did not finish within {finish_grace_s:.0f} s after the {first_done[0]} "
+                           f"ended (a process that hung or was stopped)")
+                break
             if kill_after is not None and not killed and el >= kill_after[1]:
                 procs[kill_after[0]].kill()
                 killed = True
-            if pause_after is not None and not paused and el >= pause_after[1]:
+            if pause_after is not None and not paused and (_progress_time(out / "plant.log") or 0.0) >= pause_after[1]:
                 procs[pause_after[0]].send_signal(signal.SIGSTOP)
                 paused = True
             if lockstep and stall_s and el - last_check > 1.0:

@@ -76,9 +76,14 @@ def test_dashboard_bad_port_is_one_line(tmp_path):
     assert p.returncode == 1 and "--port must be in 0..65535" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_land_at_with_the_arm_is_named(tmp_path):
-    """`land_at = 0` went out with the arm command, was denied by the still disarmed onboard and
-    the vehicle flew on without a word; now the field is refused."""
-    sc = _scenario(tmp_path, "[ground]\n", "[ground]\nland_at = 0.0\n")
+@pytest.mark.parametrize("section,line,field", [
+    # `land_at = 0` went out with the arm command, was denied by the still disarmed onboard and
+    # the vehicle flew on without a word; now the field is refused
+    ("ground", "land_at = 0.0", "ground.land_at"),
+    ("ground", "onboard_silent_after = 0.0", "ground.onboard_silent_after"),
+    ("onboard", "touchdown_still_vz = 0.6", "onboard.touchdown_still_vz"),  # >= descent_rate
+])
+def test_bad_role_field_is_named(tmp_path, section, line, field):
+    sc = _scenario(tmp_path, f"[{section}]\n", f"[{section}]\n{line}\n")
     p = geol1("sil", "--bus", "inproc", "--headless", "--scenario", sc, "--out", str(tmp_path / "run"))
-    assert p.returncode == 1 and "ground.land_at" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and field in p.stderr and "Traceback" not in p.stderr, p.stderr

@@ -440,6 +440,22 @@ def test_supervisor_stops_a_stalled_lockstep(tmp_path):
     assert is_indexed(tmp_path / "run" / "flight.mcap")
 
 
+def test_real_time_stopped_onboard_is_reported_and_does_not_hang_the_launcher(tmp_path):
+    """Real time, the onboard SIGSTOPped at 5 s of sim time: its session threads stop too, so
+    zenoh's liveliness token outlives it by the lease (10 s); the ground reports the silence of
+    its 1 Hz HEARTBEAT after 3 s instead; the plant and the ground finish at 12 s and the
+    launcher, instead of waiting for ever for the stopped onboard, stops the run naming it."""
+    with pytest.raises(RuntimeError, match="onboard did not finish within 3 s after the (plant|ground) ended"):
+        run_zenoh("hover", out=tmp_path / "run", duration=12.0, lockstep=False, pause_after=("onboard", 5.0),
+                  finish_grace_s=3.0, timeout=120)
+    ground = json.loads((tmp_path / "run" / "ground.json").read_text())
+    silent = [e for e in ground["events"] if "onboard silent" in e]
+    assert len(silent) == 1, ground["events"]
+    assert 5.0 + 3.0 <= float(silent[0].split()[0]) <= 5.0 + 1.0 + 3.0 + 1.0  # (last beat <= 1 s before the stop)
+    assert not any("liveliness lost" in e for e in ground["events"])  # (the lease had not expired)
+    assert is_indexed(tmp_path / "run" / "flight.mcap")
+
+
 def test_stall_watch_lets_a_healthy_lockstep_finish(tmp_path):
     """A short `stall_s` (3 s) must not stop a run that is ticking: the plant reports its sim
     time every wall second (not only every 5 s of sim time), and the start-up handshake has its
