@@ -563,6 +563,9 @@ class ArrivalTracker:
     """
 
     def __init__(self, marker_msgid: int) -> None:
+        from geol1.protocols.codec import frame_intact
+
+        self._intact = frame_intact
         self.marker = marker_msgid
         self.next_seq = 0
         self.early: dict[int, tuple[float, bool]] = {}
@@ -571,7 +574,9 @@ class ArrivalTracker:
         self._lock = threading.Lock()
 
     def note(self, frame: bytes, t_pub: float) -> None:
-        if len(frame) < 10:
+        # only intact frames (their decoder counts the rest as malformed and drops them): a
+        # garbage frame's "sequence number" taken as the peer's wedged the lockstep for good
+        if not self._intact(frame):
             return
         seq = frame[4]
         is_marker = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) == self.marker
@@ -964,6 +969,7 @@ class OnboardNode:
             "mocap_stale": self.core.mocap_gate.n_stale, "mocap_resyncs": self.core.mocap_gate.n_resync,
             "nonfinite_outputs": self.core.n_bad_outputs,
             "imu_rx": _rx(self.backend, "imu_sub"), "command_rx": _rx(self, "cmd_sub"),
+            "setpoint_rx": _rx(self, "sp_sub"), "mocap_rx": _rx(self, "mocap_sub"),
             "gcs_command_rx": _rx(self, "gcs_cmd_sub"),
             "ground_held_ticks": self.ground_held_ticks,
             **self.stats.summary(),
@@ -1109,6 +1115,4 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
             # process steals the core the plant needs on a 2-core machine)
             if idle > 2:
                 time.sleep(5e-5)
-    if not plant_alive() and node.k < n_end:
-        return end_code("onboard", stop.is_set(), False, node.k * DT, duration)
-    return 0
+    return end_code("onboard", stop.is_set(), node.k >= n_end, node.k * DT, duration)

@@ -490,6 +490,23 @@ def frame_fields(frame: Any) -> tuple[str, dict[str, Any], int, int] | None:
     return MSG_IDS[msg_id].msgname, d, frame[5], frame[6]
 
 
+def frame_intact(frame: bytes | bytearray | memoryview) -> bool:
+    """Is `frame` structurally one MAVLink 2 frame of a dialect message with a good CRC (signed or
+    not; the signature itself is not checked)? A cheap screen for code that reads header fields
+    (sequence, message id) off raw frames before decoding them (onboard.node.ArrivalTracker)."""
+    n = len(frame)
+    if n < 12 or frame[0] != dialect.PROTOCOL_MARKER_V2 or frame[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
+        return False
+    signed = frame[2] & dialect.MAVLINK_IFLAG_SIGNED
+    end = 12 + frame[1]
+    if n != end + (13 if signed else 0):
+        return False
+    cls = MSG_IDS.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+    if cls is None:
+        return False
+    return _crc16(_EXTRA[cls.crc_extra], _crc16(frame[1:end - 2])) == frame[end - 2] | (frame[end - 1] << 8)
+
+
 def _frame(cls: type, payload: bytes, seq: int, sysid: int, compid: int) -> tuple[bytes, bytes, int]:
     """(unsigned MAVLink 2 frame, truncated payload, CRC) of one packed full-length payload."""
     # MAVLink 2 trailing-zero truncation, as pymavlink's loop: strip zeros but keep one byte

@@ -171,6 +171,9 @@ def watch_peer(bus: ZenohBus, process: str) -> Callable[[], bool]:
     return lambda: not state["gone"]
 
 
+END_PEER_GONE = 3  # exit code: the process's peer went away mid-flight (`end_code`)
+
+
 def end_code(process: str, stopped: bool, done: bool, t: float, duration: float, peer: str = "plant") -> int:
     """The exit code of a process whose loop ended: 0 at the run's end (done, or within the last
     0.1 s: a real-time process may miss the very last frame), 130 when stopped by a signal, else
@@ -183,4 +186,4 @@ def end_code(process: str, stopped: bool, done: bool, t: float, duration: float,
         return 130
     print(f"{process}: the {peer} went away at t = {t:.3f} s, before the run's end ({duration:g} s)",
           file=sys.stderr, flush=True)
-    return 3
+    return END_PEER_GONE

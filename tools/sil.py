@@ -296,7 +296,7 @@ FINISH_GRACE_S = 10.0  # s: after the first process finished, how long the other
 def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None = None, seed: int = 0,
               duration: float | None = None, out: Path, lockstep: bool = True, truth_attitude: bool = False,
               actuator_delay: int = 1, progress: Any = None, stop: threading.Event | None = None,
-              kill_after: tuple[str, float] | None = None, timeout: float | None = None,
+              kill_after: tuple | None = None, timeout: float | None = None,
               gcs: str | None = None, stall_s: float | None = 120.0,
               pause_after: tuple[str, float] | None = None, pin: bool = True,
               rt_priority: int = RT_PRIORITY, finish_grace_s: float = FINISH_GRACE_S) -> dict:
@@ -309,8 +309,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     5 s of sim time; None: no watchdog) the run stops the same way, "lockstep stalled". Once one
     process has finished (exit 0: normally the plant, at the end of sim time), the others get
     `finish_grace_s` to follow, else the run stops naming them (a real-time process that hung or
-    was stopped kept the launcher waiting for ever). `kill_after = (name, wall_s)` (tests)
-    SIGKILLs one process after that many wall seconds, `pause_after = (name, sim_s)` SIGSTOPs it
+    was stopped kept the launcher waiting for ever). Tests: `kill_after = (name, sim_s)` SIGKILLs
+    one process (a third element: another signal), `pause_after = (name, sim_s)` SIGSTOPs it,
     once the plant reports that sim time. Lockstep, `pin`: place the processes on CPUs by `cpu_plan` (each
     child is pinned right after it starts, before it opens its session, so zenoh's threads
     inherit it) and their zenoh threads by `zenoh_cpu_plan` (`--zenoh-cpus`). Real time,
@@ -326,6 +326,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
     sc = load_scenario(scenario)
     dur = sc.duration if duration is None else float(duration)
     out.mkdir(parents=True, exist_ok=True)
+    from geol1.protocols.shell import END_PEER_GONE
     from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
 
     port = free_port()
@@ -407,7 +408,15 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
             codes = {n: p.poll() for n, p in procs.items()}
             bad = {n: c for n, c in codes.items() if c is not None and c != 0}
             if bad:
-                n, c = next(iter(bad.items()))
+                # blame the cause, not a reaction: a peer exits 3 ("my peer went away") as soon as
+                # the culprit's session closes, which may be before the culprit has finished
+                # writing its log and exited itself
+                t_bad = time.monotonic()
+                while all(c == END_PEER_GONE for c in bad.values()) and time.monotonic() - t_bad < 3.0:
+                    time.sleep(0.05)
+                    codes = {n: p.poll() for n, p in procs.items()}
+                    bad = {n: c for n, c in codes.items() if c is not None and c != 0}
+                n, c = min(bad.items(), key=lambda nc: nc[1] == END_PEER_GONE)
                 failure = f"{n} exited with code {c}" + (" (killed by a signal)" if c < 0 else "")
                 break
             if all(c == 0 for c in codes.values()):
@@ -420,8 +429,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
                 failure = (f"{late} did not finish within {finish_grace_s:.0f} s after the {first_done[0]} "
                            f"ended (a process that hung or was stopped)")
                 break
-            if kill_after is not None and not killed and el >= kill_after[1]:
-                procs[kill_after[0]].kill()
+            if kill_after is not None and not killed and (_progress_time(out / "plant.log") or 0.0) >= kill_after[1]:
+                procs[kill_after[0]].send_signal(kill_after[2] if len(kill_after) > 2 else signal.SIGKILL)
                 killed = True
             if pause_after is not None and not paused and (_progress_time(out / "plant.log") or 0.0) >= pause_after[1]:
                 procs[pause_after[0]].send_signal(signal.SIGSTOP)
@@ -663,6 +672,8 @@ def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
     bad = ("malformed", "bad_crc", "unknown_id", "unsigned", "bad_signature", "replayed", "invalid")
     s["rx_errors"] = {name: sum(int(rx.get(k, 0)) for k in bad) for name, rx in (
         ("onboard_imu", ob.get("imu_rx", {})), ("onboard_commands", ob.get("command_rx", {})),
+        ("onboard_setpoints", ob.get("setpoint_rx", {})), ("onboard_mocap", ob.get("mocap_rx", {})),
+        ("onboard_gcs_commands", ob.get("gcs_command_rx", {})),
         ("ground_mocap", gr.get("mocap_rx", {})), ("plant_actuators", pl.get("actuator_rx", {})))}
     if out is not None:  # strict JSON: a figure that could not be computed (no samples) is null
         (out / "summary.json").write_text(json.dumps(_json_safe(s), indent=1, allow_nan=False))

@@ -12,7 +12,7 @@ import struct
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from geol1.protocols.codec import Codec, SigningKey, check_values
+from geol1.protocols.codec import Codec, SigningKey, check_values, frame_intact
 
 FAST = settings(deadline=None, derandomize=True, database=None, phases=[Phase.generate, Phase.shrink],
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -42,6 +42,12 @@ def _check(c: Codec, frame: bytes) -> None:
         assert after == before + 1
     else:
         assert after == before and check_values(m) is None
+    # the raw-frame screen (onboard.node.ArrivalTracker) passes every frame the codec takes and
+    # none it counts as structurally broken
+    if m is not None:
+        assert frame_intact(frame)
+    elif not frame_intact(frame):
+        assert RX.classify(frame)[1] in ("malformed", "bad_crc", "unknown_id")
 
 
 RX = Codec(1, 1)

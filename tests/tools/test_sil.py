@@ -351,6 +351,32 @@ def test_nonfinite_imu_frame_in_lockstep_turns_motors_off_without_a_stall(tmp_pa
     assert last["controls"][:4] == [0.0, 0.0, 0.0, 0.0] and last["mode"] == 0
 
 
+def test_garbage_on_the_setpoint_key_is_counted_and_the_lockstep_goes_on(tmp_path):
+    """Junk frames on the ground -> onboard setpoint key whose "sequence byte" (frame[4]) is one
+    the onboard's arrival bookkeeping expects: counted as malformed and dropped; the lockstep
+    (which waits for every ground frame by that sequence) goes on. QA: one such frame wedged it
+    for good (ArrivalTracker took the junk's byte as the ground's sequence number)."""
+    sent = []
+
+    def inject(t, nodes):  # one frame per tick (the setpoint subscription keeps the newest only)
+        k = int(round(t * 1000)) - 500
+        if 0 <= k < 6:
+            g = nodes["ground"]
+            seq = (nodes["onboard"].tracker.next_seq, (nodes["onboard"].tracker.next_seq + 2) % 256, 200)[k // 2]
+            if k % 2 == 0:
+                frame = bytes([0x11, 0x22, 0x33, 0x44, seq, 1, 2, 3, 4, 5, 6, 7])
+            else:  # a real frame of the ground's, its last byte cut off
+                good = g.node.codec.encode(g.M.MAVLink_heartbeat_message(6, 8, 0, 0, 3, 3))
+                frame = good[:4] + bytes([seq]) + good[5:-1]
+            g.bus.publish(g.keys["GEOL1_THRUST_SETPOINT"], frame, t)
+            sent.append(frame)
+
+    res, s = fly(tmp_path, "hover", duration=2.0, link="ideal", faults=inject)
+    assert len(sent) == 6 and res["sim_time_s"] == 2.0 and res["onboard"]["state"] == "FLYING"
+    rx = res["onboard"]["setpoint_rx"]
+    assert rx["malformed"] == 6 and s["rx_errors"]["onboard_setpoints"] == 6, rx
+
+
 def test_setpoint_stream_back_recovers(tmp_path):
     sc = _failsafe_scenario(tmp_path, setpoint_timeout=0.2, hold_time=2.0)
 
@@ -386,9 +412,13 @@ def test_ground_sees_onboard_lost_and_stops(tmp_path):
     assert 0 < sp_before <= 0.3 / 0.008 + 2
 
 
-def test_supervisor_stops_the_run_when_a_process_dies(tmp_path):
-    with pytest.raises(RuntimeError, match="onboard exited"):
-        run_zenoh("hover", out=tmp_path / "run", duration=120.0, lockstep=True, kill_after=("onboard", 6.0),
+@pytest.mark.parametrize("sig,code", [(signal.SIGKILL, -9), (signal.SIGTERM, 130)])
+def test_supervisor_stops_the_run_when_a_process_dies(tmp_path, sig, code):
+    """A process killed, or terminated mid-flight (QA: a SIGTERMed onboard exited 0, the run flew
+    on without a controller and ended 'successfully'), stops the run naming *it*, not a peer
+    that exited 3 because it went away."""
+    with pytest.raises(RuntimeError, match=f"onboard exited with code {code}"):
+        run_zenoh("hover", out=tmp_path / "run", duration=120.0, lockstep=True, kill_after=("onboard", 6.0, sig),
                   timeout=240)
     # the others were stopped and the flight log was closed
     assert is_indexed(tmp_path / "run" / "flight.mcap")
