@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import PEER_BITS
+from geol1.protocols.keys import HB_BOUND, PEER_BITS
 from geol1.protocols.statustext import Joiner
 
 from geol1.config import from_dict, positive, require
@@ -118,7 +118,7 @@ class GroundNode:
         self.seq = 0
         self.n_end = int(round(duration / DT))
         self.mocap_sub = self.node.subscribe("ATT_POS_MOCAP", "plant", latest=not lockstep)
-        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False)
+        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False, bound=HB_BOUND)
         self.links: list[Any] = []
         self.rx_subs = []
         for name in ("STATUSTEXT", "COMMAND_ACK"):

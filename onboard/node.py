@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import PEER_BITS
+from geol1.protocols.keys import HB_BOUND, PEER_BITS
 from geol1.protocols.statustext import chunks
 
 from geol1.config import ConfigError, from_dict, positive, require
@@ -757,7 +757,7 @@ class OnboardNode:
         self._held_tick = -1
         self.gcs_cmd_sub = self.node.subscribe("COMMAND_LONG", "gcs", latest=False)
         self.truth_sub = self.node.subscribe("HIL_STATE_QUATERNION", "plant", latest=False) if truth_attitude else None
-        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False)
+        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False, bound=HB_BOUND)
         self._truth: dict[int, tuple] = {}
         self._keys: dict[str, str] = {}  # message name -> this process's key
         self._M = dialect
@@ -802,6 +802,8 @@ class OnboardNode:
             self.publish(self._M.MAVLink_statustext_message(severity, part, msg_id, seq), t)
 
     def heartbeat(self, t: float) -> None:
+        while self.hb_sub.poll() is not None:  # the peers' (in flight: read only to keep the queue short)
+            pass
         st = self.core.sm.state
         base = MAV_MODE_FLAG_SAFETY_ARMED if self.core.sm.armed else 0
         self.publish(self._M.MAVLink_heartbeat_message(2, 0, base, self.peers, MAV_STATE[st], 3), t)

@@ -79,10 +79,13 @@ class Subscription:
 
     latest: keep only the newest due sample (older ones count as `stats.dropped`).
     link:   a `LinkEmulator` applied to every frame (delay from its publish time).
+    bound:  keep at most this many queued samples, dropping the oldest (counted as dropped); for
+            streams a peer could flood or a process reads only now and then (HEARTBEAT), so that
+            they can never fill up and stall the transport (a full zenoh FIFO blocks its session).
     """
 
     def __init__(self, key_expr: str, *, latest: bool, link: LinkEmulator | None, clock: Clock,
-                 spin_s: float = 2e-4) -> None:
+                 spin_s: float = 2e-4, bound: int | None = None) -> None:
         self.key_expr = key_expr
         self.latest = latest
         self.link = link
@@ -90,6 +93,7 @@ class Subscription:
         self.stats = RxStats()
         self.delays = DelayStats()
         self.spin_s = spin_s
+        self.bound = bound
         self._q: deque[Sample] = deque()
         self._lock = threading.Lock()
         self._closed = False
@@ -117,6 +121,9 @@ class Subscription:
         if self.latest and self._q:
             self.stats.dropped += len(self._q)
             self._q.clear()
+        elif self.bound is not None and len(self._q) >= self.bound:
+            self.stats.dropped += 1
+            self._q.popleft()
         self._q.append(s)
 
     def _service(self) -> None:
@@ -214,9 +221,10 @@ class Bus:
         raise NotImplementedError
 
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
-                  callback: Callable[[Sample], None] | None = None) -> Subscription:
+                  callback: Callable[[Sample], None] | None = None, bound: int | None = None) -> Subscription:
         """Subscribe. `latest` defaults to the link class of the key (`keys.qos_for`).
-        With `callback`, each sample is passed to it on arrival (transport thread) instead."""
+        With `callback`, each sample is passed to it on arrival (transport thread) instead.
+        `bound`: see `Subscription`."""
         raise NotImplementedError
 
     def watch_alive(self, key_expr: str = keys.ALL_ALIVE,
@@ -327,11 +335,11 @@ class InProcBus(Bus):
         return any(not sub._closed and keys.intersects(sub.key_expr, key) for _, sub, _ in self.net._subs)
 
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
-                  callback: Callable[[Sample], None] | None = None) -> Subscription:
+                  callback: Callable[[Sample], None] | None = None, bound: int | None = None) -> Subscription:
         if callback is not None and link is not None:
             raise ValueError("subscribe: a callback subscription cannot have a link emulator")
         lat = keys.qos_for(key_expr).latest if latest is None else latest
-        sub = Subscription(key_expr, latest=lat, link=link, clock=self.clock)
+        sub = Subscription(key_expr, latest=lat, link=link, clock=self.clock, bound=bound)
         self.net._set_subs([*self.net._subs, (self, sub, callback)])
         return sub
 
@@ -450,10 +458,12 @@ class Node:
         return frame
 
     def subscribe(self, name: str, process: str = "*", *, vehicle: str | None = None,
-                  latest: bool | None = None, link: LinkEmulator | None = None) -> MsgSubscription:
-        """Message `name` from `process` (``*``: any) of `vehicle` (default: this bus's)."""
+                  latest: bool | None = None, link: LinkEmulator | None = None,
+                  bound: int | None = None) -> MsgSubscription:
+        """Message `name` from `process` (``*``: any) of `vehicle` (default: this bus's);
+        `bound`: see `Subscription`."""
         k = f"{keys.ROOT}/{vehicle or self.vehicle}/{process}/{name}"
-        return MsgSubscription(self.bus.subscribe(k, latest=latest, link=link), self.codec)
+        return MsgSubscription(self.bus.subscribe(k, latest=latest, link=link, bound=bound), self.codec)
 
     def close(self) -> None:
         self.bus.close()

@@ -33,6 +33,10 @@ PROCESSES = (PLANT, ONBOARD, GROUND, GCS, LOGGER)
 # HEARTBEAT.custom_mode during start-up: the processes a process has heard (and, for the peers
 # it sends control frames to, whose subscriptions its publishers match)
 PEER_BITS = {PLANT: 1, ONBOARD: 2, GROUND: 4}
+# HEARTBEAT subscriptions keep at most this many frames (the oldest dropped): a process reads
+# them at start-up and then once a second, and a full queue would stall its transport (QA: a
+# flood of heartbeats, or ~34 min of ordinary ones, froze every process)
+HB_BOUND = 64
 ALL = f"{ROOT}/**"
 ALL_ALIVE = f"{ROOT}/*/*/{ALIVE}"
 

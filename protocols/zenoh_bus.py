@@ -106,10 +106,16 @@ def _priority(name: str) -> Any:
 
 class ZenohSubscription(Subscription):
     def __init__(self, session: zenoh.Session, key_expr: str, *, latest: bool,
-                 link: LinkEmulator | None, clock: Clock, capacity: int, wake_token: bytes | None = None) -> None:
-        super().__init__(key_expr, latest=latest, link=link, clock=clock)
+                 link: LinkEmulator | None, clock: Clock, capacity: int, wake_token: bytes | None = None,
+                 bound: int | None = None) -> None:
+        super().__init__(key_expr, latest=latest, link=link, clock=clock, bound=bound)
         ring = latest and link is None  # with a link, loss/latest must act after the emulator
-        handler = zenoh.handlers.RingChannel(1) if ring else zenoh.handlers.FifoChannel(capacity)
+        if ring:
+            handler = zenoh.handlers.RingChannel(1)
+        elif bound is not None:  # drops the oldest when full instead of blocking zenoh's receive
+            handler = zenoh.handlers.RingChannel(bound)  # (those drops are zenoh's, not counted)
+        else:
+            handler = zenoh.handlers.FifoChannel(capacity)
         self._zsub = session.declare_subscriber(key_expr, handler)
         self._try_recv = self._zsub.try_recv
         self._direct = link is None  # no emulator: zenoh's channel already is the queue
@@ -283,7 +289,7 @@ class ZenohBus(Bus):
             return False
 
     def subscribe(self, key_expr: str, *, latest: bool | None = None, link: LinkEmulator | None = None,
-                  callback: Callable[[Sample], None] | None = None) -> Subscription:
+                  callback: Callable[[Sample], None] | None = None, bound: int | None = None) -> Subscription:
         lat = keys.qos_for(key_expr).latest if latest is None else latest
         if callback is not None:
             if link is not None:
@@ -302,7 +308,7 @@ class ZenohBus(Bus):
             self._subs.append(sub)
             return sub
         sub = ZenohSubscription(self.session, key_expr, latest=lat, link=link, clock=self.clock,
-                                capacity=self.capacity, wake_token=self._wake_token)
+                                capacity=self.capacity, wake_token=self._wake_token, bound=bound)
         self._subs.append(sub)
         return sub
 

@@ -39,7 +39,7 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
-from geol1.protocols.keys import PEER_BITS
+from geol1.protocols.keys import HB_BOUND, PEER_BITS
 
 from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
@@ -85,7 +85,7 @@ class PlantNode:
         self.n_end = int(round(duration / DT))
         self.M = dialect
         self.act_sub = self.node.subscribe("HIL_ACTUATOR_CONTROLS", "onboard", latest=not lockstep)
-        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False)
+        self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False, bound=HB_BOUND)
         self.k = 0
         self.sent = False
         self.done = False
@@ -162,6 +162,8 @@ class PlantNode:
                              int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
                              _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3))
         if k % 1000 == 0:
+            while self.hb_sub.poll() is not None:  # the peers' (in flight: read only to keep the queue short)
+                pass
             self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(13, 0, 0, 0, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second
                 e = np.asarray(self.exec_s[-1000:] or [0.0]) * 1e6

@@ -253,6 +253,45 @@ def test_inproc_latest_value_counts_overwrites():
     assert m.time_usec == 9 and sub.poll() is None and sub.stats.dropped == 9
 
 
+def test_bounded_zenoh_subscription_never_blocks_the_session(tmp_path):
+    """A FIFO subscription nobody drains (HEARTBEAT: read at start-up, then once a second) must
+    not stall its session when a peer floods it: with `bound` it keeps the newest frames and the
+    session goes on delivering other keys. QA: a full FIFO (4096) blocked zenoh's receive, the
+    publisher's BLOCK congestion control then froze the sender too; here the capacity is 32 so
+    that a few hundred frames fill it."""
+    from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+
+    port = free_port()
+    a = ZenohBus("quad0", "ground", zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    b = ZenohBus("quad0", "onboard", zenoh_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]), capacity=32)
+    try:
+        tx, rx = Node(a), Node(b)
+        hb = rx.subscribe("HEARTBEAT", "ground", latest=False, bound=8)
+        sp = rx.subscribe("COMMAND_LONG", "ground", latest=False)
+        assert wait_for(lambda: a.matched(a.key("HEARTBEAT")) and a.matched(a.key("COMMAND_LONG")), 10.0)
+        for i in range(400):  # >> 32: a FIFO here would block the session
+            tx.send("HEARTBEAT", custom_mode=i)
+        tx.send("COMMAND_LONG", command=400, param1=1.0)
+        got = []
+        assert wait_for(lambda: got.append(m) or True if (m := sp.poll()) is not None else False, 10.0)
+        assert got[0].command == 400  # the other key still flows
+        time.sleep(0.3)
+        beats = [m.custom_mode for m in iter(hb.poll, None)]
+        assert 1 <= len(beats) <= 8 and beats[-1] == 399 and beats == sorted(beats)  # the newest, in order
+    finally:
+        b.close()
+        a.close()
+
+
+def test_inproc_bounded_subscription_drops_the_oldest_and_counts_them():
+    net = InProcNetwork(SimClock())
+    a, b = Node(net.bus("q", "plant")), Node(net.bus("q", "onboard"))
+    sub = b.subscribe("HEARTBEAT", "plant", latest=False, bound=4)
+    for i in range(10):
+        a.send("HEARTBEAT", custom_mode=i)
+    assert [m.custom_mode for m in iter(sub.poll, None)] == [6, 7, 8, 9] and sub.stats.dropped == 6
+
+
 def test_zenoh_subscription_with_wall_clock_link_delay(zenoh_pair):
     a, b = zenoh_pair
     tx, rx = Node(a), Node(b)
