@@ -23,16 +23,19 @@ first time a key appears, then ``b"F" u16 index, i64 log_ns, i64 pub_ns, u16 len
 from __future__ import annotations
 
 import os
+import select
 import signal
 import struct
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 _KEY = struct.Struct("<cHH")
 _FRAME = struct.Struct("<cHqqH")
 _RESULT = struct.Struct("<qd")  # (records written, child CPU s)
+STALL_S = 10.0  # s: a writer that takes no data for this long ends the run (LogWriterError)
 
 
 class LogWriterError(RuntimeError):
@@ -58,6 +61,7 @@ class McapWriterProcess:
         self._buf = bytearray()
         self._keys: dict[str, int] = {}
         self._closed = False
+        self.abort: Callable[[], bool] | None = None  # True: stop waiting for a writer that takes no data
         r, w = os.pipe()
         res_r, res_w = os.pipe()
         if sys.platform.startswith("linux"):
@@ -73,10 +77,17 @@ class McapWriterProcess:
             try:
                 _close_others(r, res_w)  # (an inherited write end of another pipe would hold its EOF)
                 code = _child(r, res_w, self.path, metadata, poses)
+            except BaseException as exc:  # noqa: BLE001 -- said here: the parent sees only the exit code
+                try:
+                    sys.stderr.write(f"geol1 log writer: {self.path}: {type(exc).__name__}: {exc}\n")
+                    sys.stderr.flush()
+                except Exception:  # noqa: BLE001
+                    pass
             finally:
                 os._exit(code)
         os.close(r)
         os.close(res_w)
+        os.set_blocking(w, False)  # `_send` waits for room itself (select), never inside a write
         self._pid = pid
         self._w = w
         self._res = res_r
@@ -109,8 +120,24 @@ class McapWriterProcess:
     def _send(self) -> None:
         view = memoryview(self._buf)
         try:
+            waited = 0.0
             while view:
-                n = os.write(self._w, view)
+                # wait for room in the pipe in slices, so that signal handlers run and a writer
+                # that stopped taking data (SIGSTOPped, stuck) ends the run instead of blocking
+                # it for ever, deaf to Ctrl-C (QA)
+                if not select.select([], [self._w], [], 0.5)[1]:
+                    waited += 0.5
+                    if (self.abort is not None and self.abort()) or waited >= STALL_S:
+                        self._closed = True
+                        why = "the run was stopped" if waited < STALL_S else f"{STALL_S:.0f} s"
+                        raise LogWriterError(f"the log writer for {self.path} took no data for {waited:.1f} s "
+                                             f"({why}; stopped or stuck? pid {self._pid}); the file is unfinished")
+                    continue
+                waited = 0.0
+                try:
+                    n = os.write(self._w, view)  # (non-blocking: as much as fits)
+                except BlockingIOError:
+                    continue
                 view = view[n:]
         except (BrokenPipeError, OSError) as exc:
             self._closed = True
@@ -174,9 +201,11 @@ def _close_others(*keep: int) -> None:
 
 
 def _child(fd: int, res_fd: int, path: Path, metadata: dict[str, str] | None, poses: bool) -> int:
-    # Ctrl-C reaches the whole process group: the parent decides when logging ends (EOF)
+    # Ctrl-C, and a SIGTERM to the process group (timeout(1), kill -- -PGID, a service manager),
+    # reach this child too: the parent decides when logging ends (EOF; its death closes the pipe
+    # as well, so even a SIGKILLed parent leaves a finished file). QA: SIGTERM killed it mid-file.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from geol1.protocols.mcap_log import McapLogger
 
     log = McapLogger(path, metadata=metadata, poses=poses)

@@ -196,6 +196,8 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
     if log and out is not None:
         flog = FlightLog(out / "flight.mcap", meta, lockstep=True, writer=log_writer)
         flog.timed = cpu_breakdown  # (before attach: it picks the tap's function)
+        if stop is not None and hasattr(flog.log, "abort"):  # Ctrl-C ends a wait for a stuck writer
+            flog.log.abort = stop.is_set
         flog.attach(net.bus("quad0", "logger"))
     onboard, ground, plant = build_nodes(net, sc, ocfg, gcfg, links, dur, seed, truth_attitude, actuator_delay)
     onboard.peers = ground.peers = sum(PEER_BITS.values())  # in one process everyone is connected

@@ -94,3 +94,40 @@ def test_a_dead_writer_is_an_error_not_a_silent_loss(tmp_path):
         for f in _frames(2000):  # the pipe breaks (or close finds the writer gone)
             w.record(*f)
         w.close()
+
+
+def test_a_group_sigterm_does_not_cut_the_log_short(tmp_path):
+    """SIGTERM to the whole process group (timeout(1), kill -- -PGID, a service manager) reaches
+    the writer too: it ignores it and finishes the file when the parent closes (QA: it died
+    mid-file, the run's log unindexed)."""
+    w = McapWriterProcess(tmp_path / "t.mcap", batch_bytes=1)
+    frames = _frames(200)
+    for f in frames[:100]:
+        w.record(*f)
+    os.kill(w._pid, signal.SIGTERM)
+    time.sleep(0.2)
+    for f in frames[100:]:
+        w.record(*f)
+    w.close()
+    assert is_indexed(tmp_path / "t.mcap") and w.count == len(frames)
+
+
+def test_a_writer_that_takes_no_data_ends_the_wait(tmp_path, monkeypatch):
+    """A writer that stops taking data (SIGSTOPped here) must not block the run for ever, deaf
+    to Ctrl-C: `abort` (the run's stop flag) ends the wait at once, and without it the wait ends
+    after STALL_S."""
+    import geol1.protocols.log_writer as lw
+
+    monkeypatch.setattr(lw, "STALL_S", 1.0)
+    for abort in (lambda: True, None):
+        w = McapWriterProcess(tmp_path / f"s{abort is None}.mcap", batch_bytes=1 << 16)
+        w.abort = abort
+        os.kill(w._pid, signal.SIGSTOP)
+        try:
+            f = _frames(1)[0]
+            with pytest.raises(LogWriterError, match="took no data"):
+                for _ in range(2_000_000):  # far more than the pipe holds
+                    w.record(*f)
+        finally:
+            os.kill(w._pid, signal.SIGKILL)
+            w._reap()
