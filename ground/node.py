@@ -40,6 +40,7 @@ from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
 
 DT = 1e-3
+MOCAP_EVERY = 4  # ticks between the plant's mocap frames (250 Hz), which drive the ground's ticks
 _TO_ONBOARD = ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT")  # the onboard subscribes to these
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_LAND = 21
@@ -74,8 +75,9 @@ class GroundConfig:
     onboard_silent_after: float = 3.0
 
     def __post_init__(self) -> None:
-        require(isinstance(self.period, int) and 1 <= self.period <= 100, "period",
-                f"must be an integer number of 1 ms ticks in [1, 100], got {self.period!r}")
+        require(isinstance(self.period, int) and 4 <= self.period <= 100 and self.period % MOCAP_EVERY == 0,
+                "period", f"must be a multiple of {MOCAP_EVERY} ticks of 1 ms in [4, 100] (the 250 Hz mocap "
+                f"frames drive the ground's ticks), got {self.period!r}")
         positive(self.metrics_start, "metrics_start", allow_zero=True)
         positive(self.onboard_silent_after, "onboard_silent_after")
         if self.land_at >= 0:  # a land command needs a vehicle in flight: after the arm and its take-off

@@ -713,11 +713,14 @@ class OnboardNode:
     outputs, whatever the transport's timing.
     """
 
-    GROUND_PERIOD = 8  # ticks between ground setpoints (125 Hz)
+    GROUND_PERIOD = 8  # ticks between ground setpoints (125 Hz): the default of `ground_period`
 
     def __init__(self, bus: Any, cfg: OnboardConfig, vehicle: Vehicle, *, lockstep: bool,
                  link: Any = None, recorder: Any = None, truth_attitude: bool = False,
-                 codec: Any = None) -> None:
+                 codec: Any = None, ground_period: int = GROUND_PERIOD) -> None:
+        # the scenario's [ground] period (ticks): the lockstep waits for the ground's frames of
+        # each of its ticks (QA: a ground at period 12 or 16 stalled every lockstep run)
+        self.GROUND_PERIOD = int(ground_period)
         from geol1.protocols import mavlink_geol1 as dialect
         from geol1.protocols.bus import Node
         from geol1.protocols.codec import MSG_CLASSES, Codec
@@ -1074,7 +1077,8 @@ def run(args: argparse.Namespace) -> int:
     duration = sc.duration if args.duration is None else args.duration
     bus, rec, stop, out = open_process(args, "onboard", sc.name)
     node = OnboardNode(bus, cfg, sc.vehicle, lockstep=args.lockstep, link=links, recorder=rec,
-                       truth_attitude=args.truth_attitude)
+                       truth_attitude=args.truth_attitude,
+                       ground_period=int(sc.section("ground").get("period", OnboardNode.GROUND_PERIOD)))
     rc = 0
     try:
         rc = run_loop(node, duration, stop)

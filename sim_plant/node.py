@@ -41,12 +41,14 @@ from typing import Any
 import numpy as np
 from geol1.protocols.keys import HB_BOUND, PEER_BITS
 
+from geol1.config import require
 from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
 
 from .rotor import RotorCommand
 
 DT = 1e-3
+IMU_RATE = 1.0 / DT  # Hz: one IMU sample per tick
 MOCAP_EVERY = 4
 _ZERO21 = [0.0] * 21
 
@@ -81,6 +83,11 @@ class PlantNode:
         self.d = int(actuator_delay)
         if self.d < 0:
             raise ValueError(f"actuator_delay must be >= 0 ticks, got {actuator_delay}")
+        rate = getattr(getattr(plant, "cfg", None), "imu_rate", IMU_RATE)
+        require(abs(rate - IMU_RATE) < 1e-9, "plant.imu_rate",
+                f"a plant process samples its IMU at {IMU_RATE:g} Hz, one HIL_SENSOR per 1 ms tick: the "
+                f"onboard's loop runs on each sample (its laws are discretised at 1 ms; QA: 500 Hz stalled "
+                f"the lockstep), got {rate:g}")
         self.truth_every = int(truth_every)
         self.n_end = int(round(duration / DT))
         self.M = dialect

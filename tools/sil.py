@@ -754,7 +754,8 @@ def build_nodes(net: Any, sc: Any, ocfg: Any, gcfg: Any, links: Any, dur: float,
     b_onboard = net.bus("quad0", "onboard")
     b_ground = net.bus("quad0", "ground")
     b_plant = net.bus("quad0", "plant")
-    onboard = OnboardNode(b_onboard, ocfg, sc.vehicle, lockstep=True, link=links, truth_attitude=truth_attitude)
+    onboard = OnboardNode(b_onboard, ocfg, sc.vehicle, lockstep=True, link=links, truth_attitude=truth_attitude,
+                          ground_period=gcfg.period)
     ground = GroundNode(b_ground, gcfg, sc.vehicle, lockstep=True, duration=dur, link=links)
     plant = PlantNode(b_plant, plant_from_scenario(sc, seed), sc.vehicle, lockstep=True, duration=dur,
                       actuator_delay=actuator_delay, truth_every=1 if truth_attitude else 4)

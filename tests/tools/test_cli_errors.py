@@ -82,6 +82,10 @@ def test_dashboard_bad_port_is_one_line(tmp_path):
     ("ground", "land_at = 0.0", "ground.land_at"),
     ("ground", "onboard_silent_after = 0.0", "ground.onboard_silent_after"),
     ("onboard", "touchdown_still_vz = 0.6", "onboard.touchdown_still_vz"),  # >= descent_rate
+    # QA: accepted, then every lockstep run stalled (the onboard waits for ground ticks every 8
+    # ms, and for one IMU sample per ms)
+    ("ground", "period = 10", "ground.period"),
+    ("plant", "imu_rate = 500.0", "plant.imu_rate"),
 ])
 def test_bad_role_field_is_named(tmp_path, section, line, field):
     sc = _scenario(tmp_path, f"[{section}]\n", f"[{section}]\n{line}\n")

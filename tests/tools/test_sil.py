@@ -351,6 +351,18 @@ def test_nonfinite_imu_frame_in_lockstep_turns_motors_off_without_a_stall(tmp_pa
     assert last["controls"][:4] == [0.0, 0.0, 0.0, 0.0] and last["mode"] == 0
 
 
+@pytest.mark.parametrize("period", [4, 16])
+def test_lockstep_follows_the_scenarios_ground_period(tmp_path, period):
+    """The onboard's lockstep waits for the ground's frames of each ground tick: at the
+    scenario's `[ground] period`, not a fixed 8 ticks (QA: period 16 stalled every run)."""
+    text = (SCENARIO_DIR / "hover.toml").read_text().replace("[ground]\n", f"[ground]\nperiod = {period}\n", 1)
+    sc = tmp_path / "hover-period.toml"
+    sc.write_text(text)
+    res, s = fly(tmp_path, str(sc), duration=1.5, link="wifi", seed=1)
+    assert res["sim_time_s"] == 1.5 and res["onboard"]["state"] == "FLYING"
+    assert abs(res["ground"]["setpoints"] - 1.5 / (period * 1e-3)) <= 2
+
+
 def test_garbage_on_the_setpoint_key_is_counted_and_the_lockstep_goes_on(tmp_path):
     """Junk frames on the ground -> onboard setpoint key whose "sequence byte" (frame[4]) is one
     the onboard's arrival bookkeeping expects: counted as malformed and dropped; the lockstep
