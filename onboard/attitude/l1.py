@@ -76,6 +76,11 @@ with damping ~0.002, so explicit Euler diverges at any practical step. Schemes (
     J e_Omega_tilde_dot = -k_Omega_tilde e_Omega_tilde + P theta_tilde (A_s = -k_Omega_tilde J^-1):
         theta_hat = -P^-1 Phi(T)^-1 e^{A_s T} z,  Phi(T) = A_s^-1 (e^{A_s T} - I) J^-1.
     Gamma plays no role in it. `# not in paper`.
+  eq:adapt's continuous operator Proj_Gamma (and so its boundary layer `eps`) acts only in the
+  schemes that integrate the law explicitly (euler, semi_implicit); implicit and pwc keep
+  theta_hat in the ball by the discrete projection alone (`# not in paper`: at a 1 ms step the
+  continuous operator's boundary layer is crossed within one step anyway), so `eps` has no
+  effect on them.
   Every scheme ends with the discrete projection: theta_hat is mapped to the closest point of the
   ball |theta_hat| <= theta_max (the Euclidean = Gamma^-1-metric projection for isotropic Gamma),
   so the bound holds after every step (the continuous operator alone can overshoot in one step)
@@ -119,7 +124,7 @@ class L1Gains:
     a: float = 2.0
     Gamma: float = 1e6
     theta_max: float = 20.0  # not in paper: projection bound |theta_hat| <= theta_max
-    eps: float = 0.1  # not in paper: projection tolerance of f
+    eps: float = 0.1  # not in paper: projection tolerance of f (euler, semi_implicit only: see below)
     scheme: str = "implicit"  # discrete scheme; see module docstring
     substeps: int = 10  # for scheme = "semi_implicit"
 
