@@ -661,10 +661,11 @@ class SilBackend:
         if timeout <= 0:  # (the nodes' path: the frame's values, no message object)
             n_bad = self.imu_sub.stats.invalid
             v = self.imu_sub.poll_values(self._Sensor)
-            if v is None and self.sim_time and self.imu_sub.stats.invalid > n_bad:
-                # lockstep: the plant's sample for the next tick arrived non-finite (dropped by the
-                # codec as invalid); the tick runs on a NaN sample -> motors safe + STATUSTEXT
-                # (the issue's IMU failsafe), and the lockstep goes on instead of waiting for ever
+            if v is None and self.imu_sub.stats.invalid > n_bad:
+                # the plant's next sample arrived non-finite (dropped by the codec as invalid):
+                # the tick runs on a NaN sample -> motors safe + STATUSTEXT (the issue's IMU
+                # failsafe); in lockstep the run goes on instead of waiting for ever, in real time
+                # the failsafe fires instead of the sample vanishing without a word (QA)
                 us = int(round(self.t * 1e6)) + 1000
                 self.t = us * 1e-6
                 return _tnew(ImuSample, (self.t, _NAN3, _NAN3, round(us / 1000.0)))

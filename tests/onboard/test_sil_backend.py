@@ -48,3 +48,20 @@ def test_poll_and_recv_give_the_same_imu_sample_and_skip_bad_frames():
     st = backend.imu_sub.stats
     assert st.delivered == 4 and st.malformed == 2 and st.invalid == 2  # per pass: one garbage, one NaN
     assert backend.clock() == 9000 * 1e-6
+
+
+def test_real_time_non_finite_sample_reaches_the_loop_as_nan():
+    """Real time (latest-value subscription): a non-finite HIL_SENSOR is not just dropped (QA:
+    counted, then nothing: no failsafe): the next read gives a NaN sample one tick after the last
+    good one, which the onboard's IMU failsafe acts on (tests/tools/test_sil.py, lockstep)."""
+    net = InProcNetwork(SimClock())
+    plant = net.bus("quad0", "plant")
+    backend = SilBackend(Node(net.bus("quad0", "onboard"), Codec(1, 1)), load_vehicle("paper-exp"), lockstep=False)
+    key = plant.key("HIL_SENSOR")
+    plant.publish(key, _sensor(7), 7e-3)
+    good = backend.read_imu(0.0)
+    plant.publish(key, _sensor(8, accel=(0.0, math.inf, -9.81)), 8e-3)
+    bad = backend.read_imu(0.0)
+    assert good.tick == 7 and bad is not None and bad.tick == 8 and abs(bad.t - 8e-3) < 1e-12
+    assert not bad.is_finite() and backend.imu_sub.stats.invalid == 1
+    assert backend.read_imu(0.0) is None  # nothing new: no sample (not a second NaN)
