@@ -77,16 +77,16 @@ def _info(args: argparse.Namespace) -> int:
 
     from geol1.protocols.mcap_log import is_indexed, iter_records
 
-    per: dict[str, list[int]] = {}
-    schema: dict[str, str] = {}
+    # one row per (topic, schema): a key's bad frames are logged on their own channel (schema
+    # geol1.bad_frame) beside its good ones (QA: merged into one row named after the last seen)
+    per: dict[tuple[str, str], list[int]] = {}
     for r in iter_records(args.file):
-        per.setdefault(r.topic, []).append(r.log_time)
-        schema[r.topic] = r.schema
+        per.setdefault((r.topic, r.schema), []).append(r.log_time)
     indexed = is_indexed(args.file)
     rows = []
     t_all = [t for ts in per.values() for t in ts]
-    for topic in sorted(per):
-        t = np.sort(np.array(per[topic], dtype=np.int64)) / 1e9
+    for topic, schema in sorted(per):
+        t = np.sort(np.array(per[topic, schema], dtype=np.int64)) / 1e9
         d = np.diff(t)
         # the mean period (span / intervals): a real-time log's times are arrivals at the logger,
         # which come in bursts, so the median interval read 4096 Hz for the 1 kHz IMU stream
@@ -95,7 +95,7 @@ def _info(args: argparse.Namespace) -> int:
         if len(d) and per_s > 0:
             idx = np.nonzero(d > args.gap_factor * per_s)[0]
             gaps = [(float(t[i] - t[0]), float(d[i])) for i in idx]
-        rows.append({"topic": topic, "schema": schema[topic], "count": len(t),
+        rows.append({"topic": topic, "schema": schema, "count": len(t),
                      "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
                      "rate_hz": (1.0 / per_s) if per_s > 0 else None,
                      "max_gap_s": float(d.max()) if len(d) else None, "gaps": gaps})

@@ -341,3 +341,25 @@ def test_poses_of_a_real_time_log_sit_on_its_log_time(tmp_path):
     poses = [r for r in recs if r[0] == "/pose/quad0/true"]
     assert poses and all(lt == wall and pt == 2 * 10**9 for _, lt, pt in poses)
     assert {lt for _, lt, _ in recs} == {wall}
+
+
+def test_log_info_lists_a_keys_bad_frames_on_their_own_row(tmp_path, capsys):
+    """Bad frames of a key are logged on their own channel (schema geol1.bad_frame): `log info`
+    shows them as their own row and counts channels as the file has them (QA: they were merged
+    into the good row, labelled with whichever schema came last)."""
+    p = tmp_path / "bad.mcap"
+    log = McapLogger(p, timer=False, poses=False)
+    c = Codec()
+    key = "geol1/q/plant/ATT_POS_MOCAP"
+    for i in range(50):
+        t = (i + 1) * 4_000_000
+        log.record(key, c.pack("ATT_POS_MOCAP", time_usec=i, q=[1, 0, 0, 0]), t, t)
+        if i % 10 == 0:
+            log.record(key, b"\xfd\x01junk", t + 1, t + 1)
+    log.close()
+    assert geol1_main(["log", "info", str(p), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    rows = {(r["topic"], r["schema"]): r["count"] for r in info["topics"]}
+    bad = [s for (k, s) in rows if k == key and s != "mavlink.ATT_POS_MOCAP"]
+    assert rows[key, "mavlink.ATT_POS_MOCAP"] == 50 and len(bad) == 1 and rows[key, bad[0]] == 5, rows
+    assert info["channels"] == len(rows) == 2 and info["messages"] == 55
