@@ -119,8 +119,13 @@ PROFILES: dict[str, LinkProfile] = {
 def load_profiles(path: str | Path) -> dict[str, LinkProfile]:
     """Custom profiles from TOML: ``[profile.NAME]`` tables, optionally ``base = "wifi"``."""
     data = load_toml(path)
+    tables = data.get("profile", {})
+    if not isinstance(tables, dict):
+        raise ConfigError(f"{path}: 'profile' must be a table of [profile.NAME] tables")
     out = {}
-    for name, table in data.get("profile", {}).items():
+    for name, table in tables.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: profile.{name} must be a [profile.{name}] table, got {table!r}")
         out[name] = profile_from_dict(dict(table, name=name), f"profile.{name}")
     return out
 
@@ -133,6 +138,8 @@ def profile_from_dict(d: dict[str, Any], where: str = "link") -> LinkProfile:
         if base not in PROFILES:
             raise ConfigError(f"{where}.base: unknown link profile {base!r} (known: {', '.join(PROFILES)})")
         merged = {f.name: getattr(PROFILES[base], f.name) for f in fields(LinkProfile)}
+        if "name" not in d and len(d) > 0:  # overridden: not the base profile any more (QA: logged as it)
+            merged["name"] = f"{base}+custom"
         merged.update(d)
         d = merged
     return from_dict(LinkProfile, d, where)
@@ -142,7 +149,11 @@ def get_profile(name_or_path: str, extra: dict[str, LinkProfile] | None = None) 
     """A named profile (`PROFILES` or `extra`), or ``file.toml:NAME``."""
     if ":" in name_or_path and name_or_path.split(":", 1)[0].endswith(".toml"):
         path, name = name_or_path.split(":", 1)
-        extra = {**(extra or {}), **load_profiles(path)}
+        found = load_profiles(path)
+        if name not in found:
+            raise ConfigError(f"link.profile: {path} has no [profile.{name}] table "
+                              f"(it has: {', '.join(f'[profile.{n}]' for n in found) or 'none'})")
+        extra = {**(extra or {}), **found}
         name_or_path = name
     table = {**PROFILES, **(extra or {})}
     if name_or_path not in table:

@@ -76,7 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=("l1", "pd", "pid"), default=None, help="attitude law (default: scenario's)")
     p.add_argument("--link", default=None, metavar="PROFILE",
                    help="ground<->onboard link profile: ideal, wifi, wifi-congested, roaming, or FILE.toml:NAME "
-                        "(a [link.NAME] table of a TOML file); default: the scenario's [link]")
+                        "(a [profile.NAME] table of a TOML file); default: the scenario's [link]")
     p.add_argument("--lockstep", action="store_true", help="sim time owned by the plant, as fast as possible")
     p.add_argument("--bus", choices=("zenoh", "inproc"), default="zenoh", help="three processes (zenoh) or one (inproc)")
     p.add_argument("--duration", type=float, default=None, help="s of sim time (default: the scenario's)")
@@ -538,6 +538,23 @@ def zenoh_cpu_plan(cpus: list[int]) -> dict[str, set[int]]:
 
 
 PROCESS_LOGS = ("plant", "ground", "onboard")
+# what a run writes into its --out directory (a re-used one has them removed first)
+RUN_FILES = ("flight.mcap", "summary.json", *(f"{n}.{e}" for n in PROCESS_LOGS for e in ("mcap", "json", "log")))
+
+
+def _fresh_run_dir(parent: Path, stem: str) -> Path:
+    """parent/<stem>-<YYYYmmdd-HHMMSS>, made now; -2, -3, ... when it exists (QA: two runs started
+    in the same second shared one directory and corrupted each other's log)."""
+    parent.mkdir(parents=True, exist_ok=True)
+    base = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    for i in range(1, 1000):
+        p = parent / (base if i == 1 else f"{base}-{i}")
+        try:
+            p.mkdir()
+            return p
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"sil: no free run directory {parent / base}-N")
 
 
 def merge_process_logs(out: Path, meta: dict) -> int:
@@ -806,8 +823,13 @@ def run(args: argparse.Namespace) -> int:
     from geol1.scenario import load_scenario
 
     ctl = args.controller or load_scenario(args.scenario).section("onboard").get("controller", "l1")
-    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-{ctl}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out) if args.out else _fresh_run_dir(Path("runs"), f"{Path(args.scenario).stem}-{ctl}")
     out.mkdir(parents=True, exist_ok=True)
+    old = sorted(p.name for n in RUN_FILES for p in out.glob(n))
+    if old:  # a re-used --out: the dashboard and `log` read every log there, so none may be stale
+        print(f"sil: replacing the previous run's files in {out} ({', '.join(old)})", file=sys.stderr)
+        for n in old:
+            (out / n).unlink()
     lockstep = args.lockstep or args.bus == "inproc"
     if args.bus == "inproc" and not args.lockstep:
         print("sil: --bus inproc always runs in lockstep (sim time)", file=sys.stderr)

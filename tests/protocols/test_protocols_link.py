@@ -132,3 +132,23 @@ def test_custom_profiles_from_toml_and_errors_name_the_field(tmp_path):
         get_profile("5g")
     with pytest.raises(ConfigError, match="link.delay_ms"):
         profile_from_dict({"base": "wifi", "delay_ms": -1.0})
+
+
+def test_profile_file_errors_name_the_table(tmp_path):
+    """FILE.toml:NAME without a [profile.NAME] table says which tables the file has; a profile
+    that is not a table is named (it was a TypeError traceback); a [link] override of a base
+    profile is not labelled as the base itself."""
+    from geol1.config import ConfigError
+    from geol1.protocols.link import get_profile, profile_from_dict
+
+    f = tmp_path / "links.toml"
+    f.write_text("[link.lab]\ndelay_ms = 3.0\n[profile.office]\nbase = \"wifi\"\ndelay_ms = 2.0\n")
+    with pytest.raises(ConfigError, match=r"no \[profile.lab\] table \(it has: \[profile.office\]\)"):
+        get_profile(f"{f}:lab")
+    assert get_profile(f"{f}:office").delay_ms == 2.0
+    g = tmp_path / "bad.toml"
+    g.write_text("[profile]\nx = 3\n")
+    with pytest.raises(ConfigError, match=r"profile.x must be a \[profile.x\] table"):
+        get_profile(f"{g}:x")
+    assert profile_from_dict({"base": "wifi"}).name == "wifi"
+    assert profile_from_dict({"base": "wifi", "delay_ms": 30.0}).name == "wifi+custom"

@@ -684,3 +684,23 @@ def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def test_run_directories_are_fresh_and_a_reused_out_holds_only_the_new_run(tmp_path):
+    """Two runs started in the same second got one default directory and corrupted each other's
+    log (QA); a re-used --out kept a previous run's logs, which the dashboard then replayed with
+    the new one. Now: -2, -3 ... suffixes, and the previous run's files are removed (said)."""
+    from geol1.tools.sil import _fresh_run_dir
+
+    a, b = _fresh_run_dir(tmp_path / "runs", "hover-l1"), _fresh_run_dir(tmp_path / "runs", "hover-l1")
+    assert a != b and a.is_dir() and b.is_dir() and b.name.startswith(a.name)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "plant.mcap").write_bytes(b"stale")  # an interrupted Zenoh lockstep run's leftovers
+    (out / "notes.txt").write_text("mine")
+    p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "sil", "--bus", "inproc", "--headless", "--quiet",
+                        "--duration", "0.5", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "replacing the previous run's files" in p.stderr and "plant.mcap" in p.stderr
+    assert not (out / "plant.mcap").exists() and (out / "notes.txt").read_text() == "mine"
+    assert is_indexed(out / "flight.mcap") and (out / "summary.json").exists()
