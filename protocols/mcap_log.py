@@ -481,28 +481,53 @@ class Record:
     data: bytes
 
 
-def _iter_raw(path: str | Path) -> Iterator[tuple[Any, Any, Any]]:
+def _iter_raw(path: str | Path, damage: list[str] | None = None) -> Iterator[tuple[Any, Any, Any]]:
     """(schema, channel, message) in file order: mcap's seeking reader when the file has a
-    summary, else its linear `NonSeekingReader`, stopping quietly at a truncated tail."""
+    summary, else its linear `NonSeekingReader`, stopping at a truncated tail or a corrupt chunk
+    (said in `damage`, when given: what, after how many messages). When the seeking reader fails (QA: a corrupt chunk in an indexed file
+    read as an empty log: it fails at once), the linear reader goes on from the start and yields
+    what it can read past what was already yielded."""
     from mcap.reader import NonSeekingReader, make_reader
 
     indexed = is_indexed(path)
+    n = 0
+    err: Exception | None = None
     with open(path, "rb") as fh:
         reader = make_reader(fh) if indexed else NonSeekingReader(fh)
         # file order: NonSeekingReader's default log-time order sorts everything first and so
         # raises at a truncated tail before yielding a single message
-        it = reader.iter_messages(log_time_order=False)
         try:
-            yield from it
+            for m in reader.iter_messages(log_time_order=False):
+                yield m
+                n += 1
+            return
         except GeneratorExit:
             raise
-        except Exception:  # truncated or corrupt tail: everything before it was yielded
-            return
+        except Exception as exc:  # noqa: BLE001 -- mcap raises several kinds on a damaged file
+            err = exc
+    if indexed:
+        with open(path, "rb") as fh:
+            k = 0
+            try:
+                for m in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                    k += 1
+                    if k > n:
+                        yield m
+                        n += 1
+            except GeneratorExit:
+                raise
+            except Exception as exc:  # noqa: BLE001
+                err = exc
+            else:
+                err = None
+    if err is not None and damage is not None:
+        damage.append(f"damaged after {n} messages ({type(err).__name__}: {err})")
 
 
-def iter_records(path: str | Path) -> Iterator[Record]:
-    """Every message of a log; a truncated file yields all complete chunks."""
-    for sch, ch, m in _iter_raw(path):
+def iter_records(path: str | Path, damage: list[str] | None = None) -> Iterator[Record]:
+    """Every message of a log; a truncated or damaged file yields what reads, and says what
+    stopped it in `damage` (a list, when given)."""
+    for sch, ch, m in _iter_raw(path, damage):
         yield Record(ch.topic, sch.name if sch else "", ch.message_encoding, m.log_time,
                      m.publish_time, m.data)
 

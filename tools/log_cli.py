@@ -80,7 +80,8 @@ def _info(args: argparse.Namespace) -> int:
     # one row per (topic, schema): a key's bad frames are logged on their own channel (schema
     # geol1.bad_frame) beside its good ones (QA: merged into one row named after the last seen)
     per: dict[tuple[str, str], list[int]] = {}
-    for r in iter_records(args.file):
+    damage: list[str] = []
+    for r in iter_records(args.file, damage):
         per.setdefault((r.topic, r.schema), []).append(r.log_time)
     indexed = is_indexed(args.file)
     rows = []
@@ -102,10 +103,17 @@ def _info(args: argparse.Namespace) -> int:
     summary = {
         "file": args.file, "indexed": indexed, "messages": len(t_all), "channels": len(per),
         "duration_s": (max(t_all) - min(t_all)) / 1e9 if t_all else 0.0, "topics": rows,
+        "damage": damage[0] if damage else None,
     }
+    # a truncated log (a killed writer: no summary) is expected and says "NOT indexed"; damage
+    # inside an indexed one is not, and makes the command fail (QA: it read as an empty log, exit 0)
+    bad = bool(damage) and indexed
+    if damage:
+        print(f"geol1 log info: {args.file}: {damage[0]}; `geol1 log recover` keeps what reads",
+              file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
-        return 0
+        return 1 if bad else 0
     print(f"{args.file}: {summary['messages']} messages, {summary['channels']} channels, "
           f"{summary['duration_s']:.3f} s, {'indexed' if indexed else 'NOT indexed (truncated? run geol1 log recover)'}")
     print(f"{'topic':<48} {'schema':<34} {'count':>8} {'rate Hz':>9} {'max gap s':>10} gaps")
@@ -114,7 +122,7 @@ def _info(args: argparse.Namespace) -> int:
         mg = f"{r['max_gap_s']:.4f}" if r["max_gap_s"] is not None else "-"
         g = ", ".join(f"{d:.3f}s@{t:.2f}" for t, d in r["gaps"][:3]) + (" ..." if len(r["gaps"]) > 3 else "")
         print(f"{r['topic']:<48} {r['schema']:<34} {r['count']:>8} {rate:>9} {mg:>10} {len(r['gaps'])} {g}")
-    return 0
+    return 1 if bad else 0
 
 
 def _recover(args: argparse.Namespace) -> int:

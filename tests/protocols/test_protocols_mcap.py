@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from geol1.protocols.bus import InProcNetwork, Node, SimClock
 from geol1.protocols.codec import Codec, json_schema
-from geol1.protocols.mcap_log import McapLogger, _pb_class, foxglove_schema, is_indexed, read_log
+from geol1.protocols.mcap_log import McapLogger, _pb_class, foxglove_schema, is_indexed, read_log, recover
 from geol1.so3 import R_to_quat, euler_zyx_to_R
 from geol1.tools.cli import main as geol1_main
 
@@ -363,3 +363,28 @@ def test_log_info_lists_a_keys_bad_frames_on_their_own_row(tmp_path, capsys):
     bad = [s for (k, s) in rows if k == key and s != "mavlink.ATT_POS_MOCAP"]
     assert rows[key, "mavlink.ATT_POS_MOCAP"] == 50 and len(bad) == 1 and rows[key, bad[0]] == 5, rows
     assert info["channels"] == len(rows) == 2 and info["messages"] == 55
+
+
+def test_a_corrupt_chunk_in_an_indexed_log_is_reported_and_the_rest_recovered(tmp_path, capsys):
+    """Bytes overwritten inside an indexed log: mcap's seeking reader fails at once, and the log
+    read as empty with exit 0 (QA). Now the linear reader gives every chunk before the damage,
+    `log info` names the damage and exits 1, and `log recover` keeps what reads."""
+    p = tmp_path / "c.mcap"
+    log = McapLogger(p, timer=False, poses=False, chunk_size=4096)
+    c = Codec()
+    for i in range(3000):
+        t = (i + 1) * 1_000_000
+        log.record("geol1/q/plant/HIL_SENSOR", c.pack("HIL_SENSOR", time_usec=i, zacc=-9.8), t, t)
+    log.close()
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 8] = b"\xff" * 8
+    p.write_bytes(bytes(data))
+    assert is_indexed(p)  # the summary is intact: only a chunk is damaged
+    assert geol1_main(["log", "info", str(p), "--json"]) == 1
+    captured = capsys.readouterr()
+    info = json.loads(captured.out)
+    assert 500 < info["messages"] < 3000 and info["damage"].startswith(f"damaged after {info['messages']} messages")
+    assert "log recover" in captured.err
+    n = recover(p, tmp_path / "r.mcap")
+    assert n == info["messages"] and is_indexed(tmp_path / "r.mcap")
