@@ -10,12 +10,14 @@ Array fields are stored as read-only `numpy` arrays; scalar fields as `float`/`i
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import tomllib
 import types
 import typing
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -175,3 +177,20 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def arg_number(kind: type = float, *, minimum: float = 0.0, allow_min: bool = False,
+               what: str = "a number") -> Callable[[str], Any]:
+    """An argparse `type=` for a finite number > minimum (>= with `allow_min`): a bad value is
+    argparse's one-line error naming the flag, not a traceback or a silently accepted NaN."""
+    def parse(text: str) -> Any:
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not (math.isfinite(v) and (v >= minimum if allow_min else v > minimum)):
+            raise argparse.ArgumentTypeError(
+                f"must be {what} {'>=' if allow_min else '>'} {minimum:g}, got {text!r}")
+        return v
+
+    return parse

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from geol1.config import arg_number
 from geol1.protocols.mcap_log import McapLogger
 from geol1.protocols.rt import policy, try_realtime
 from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
@@ -35,7 +36,8 @@ def add_process_arguments(
     p.add_argument("--lockstep", action="store_true", help=lockstep_help)
     p.add_argument("--link", default=None, help=link_help)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float, default=None, help="s of sim time (default: the scenario's)")
+    p.add_argument("--duration", type=arg_number(what="a number of seconds"), default=None,
+                   help="s of sim time (default: the scenario's)")
     p.add_argument("--out", default=None, help="directory for this process's MCAP log and summary JSON")
     p.add_argument("--vehicle-id", default="quad0", help="key chunk of this vehicle (geol1/<id>/...)")
     p.add_argument("--no-log", action="store_true", help="no MCAP of this process (geol1 sil logs centrally)")

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from geol1.protocols.keys import HB_BOUND, PEER_BITS
 
-from geol1.config import require
+from geol1.config import arg_number, require
 from geol1.so3 import quat_from_entries
 from geol1.vehicle import Vehicle
 
@@ -317,7 +317,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_process_arguments(p, lockstep_help="wait for the onboard's actuators every tick",
                           link_help="(accepted for symmetry; the plant's links are wired)")
     p.add_argument("--actuator-delay", type=int, default=1, help="ticks between IMU sample and its command (1)")
-    p.add_argument("--truth-every", type=int, default=4, help="ticks between truth frames (4 = 250 Hz)")
+    p.add_argument("--truth-every", type=arg_number(int, minimum=1, allow_min=True, what="an integer"), default=4,
+                   help="ticks between truth frames (4 = 250 Hz)")
     p.add_argument("--no-ground", action="store_true", help="start without waiting for a ground process")
     p.add_argument("--progress", action="store_true", help="print sim time every 5 s of sim time")
 

@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from geol1.config import arg_number
+
 DT = 1e-3
 MAG_NED = np.array([2.0e-5, 0.0, 4.3e-5])  # T: a mid-latitude field for the magnetometer fake
 
@@ -50,7 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="hover", help="scenario name or TOML file (default hover)")
     p.add_argument("--lockstep", action="store_true",
                    help="sim time, as fast as possible (always: the fakes live in this process)")
-    p.add_argument("--duration", type=float, default=None, help="s of sim time (default: the scenario's)")
+    p.add_argument("--duration", type=arg_number(what="a number of seconds"), default=None,
+                   help="s of sim time (default: the scenario's)")
     p.add_argument("--out", default=None, help="output directory (default runs/hil-<scenario>-<time>)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=("l1", "pd", "pid"), default=None)

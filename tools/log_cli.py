@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from geol1.config import arg_number
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="log_cmd", metavar="ACTION", required=True)
@@ -33,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("record", help="record every bus message (geol1/**) into an MCAP file")
     p.add_argument("output")
     p.add_argument("--key", default="geol1/**", help="key expression to record (default geol1/**)")
-    p.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until Ctrl-C)")
+    p.add_argument("--seconds", type=arg_number(allow_min=True, what="a number of seconds"), default=0.0,
+                   help="stop after this long (0: until Ctrl-C)")
     # the same transport flags as every process (geol1.protocols.zenoh_bus.add_arguments),
     # declared here so `geol1 log --help` does not import zenoh
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")

@@ -91,3 +91,21 @@ def test_bad_role_field_is_named(tmp_path, section, line, field):
     sc = _scenario(tmp_path, f"[{section}]\n", f"[{section}]\n{line}\n")
     p = geol1("sil", "--bus", "inproc", "--headless", "--scenario", sc, "--out", str(tmp_path / "run"))
     assert p.returncode == 1 and field in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("args,flag", [
+    (["plant", "--duration", "inf"], "--duration"),  # (an OverflowError traceback)
+    (["ground", "--duration", "nan"], "--duration"),  # ("cannot convert float NaN to integer")
+    (["onboard", "--duration", "-1"], "--duration"),  # (accepted: waited for peers)
+    (["plant", "--truth-every", "0"], "--truth-every"),
+    (["hil", "--fake-navio2", "--duration", "-1"], "--duration"),  # (a summary of a 0 s flight)
+    (["log", "record", "x.mcap", "--seconds", "nan"], "--seconds"),  # (recorded for ever)
+    (["dashboard", "--serve-for", "-1"], "--serve-for"),  # (stopped at once, exit 0)
+    (["reproduce", "case1", "--workers", "0"], "--workers"),  # (clamped to 1 silently)
+])
+def test_process_and_tool_flags_refuse_bad_numbers(args, flag, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", *args], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert f"argument {flag}: must be" in last, p.stderr

@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+from geol1.config import arg_number
+
 
 LIVE_PERIOD = 0.04  # s between live view updates (the goal is >= 20 Hz)
 
@@ -82,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--serve-for",
-        type=float,
+        type=arg_number(what="a number of seconds"),
         default=None,
         metavar="S",
         help="stop after S seconds (tests, benchmarks); default: until Ctrl-C",

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from geol1.config import arg_number
+
 CHOICES = ("case1", "case2", "sweep", "step", "all")
 
 
@@ -25,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0,
                    help="seed recorded in the results (the Section V runs are deterministic: "
                         "no sensor noise; `geol1 bench sweep --seed` picks its differential sample)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: the case file's, 2)")
+    p.add_argument("--workers", type=arg_number(int, minimum=1, allow_min=True, what="an integer"), default=None,
+                   help="processes (default: the case file's, 2)")
     p.add_argument("--case-file", type=Path, default=None,
                    help="use this TOML instead of tools/reproduce/cases/<case>.toml (single case only)")
     p.add_argument("--strict", action="store_true", help="exit 1 if any claim FAILs")
