@@ -37,8 +37,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError as exc:
         raise ConfigError(f"{p}: no such config file") from exc
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:  # (not UTF-8: unnamed before)
         raise ConfigError(f"{p}: {exc}") from exc
+    except OSError as exc:  # a directory, no permission, ...
+        raise ConfigError(f"{p}: {exc.strerror or exc}") from exc
 
 
 def frozen_array(value: Any, where: str, shape: tuple[int, ...] | None = None) -> np.ndarray:

@@ -32,7 +32,10 @@ def load_vehicle(name_or_path: str | Path) -> Vehicle:
         if not p.exists():
             known = ", ".join(sorted(q.stem for q in VEHICLE_DIR.glob("*.toml")))
             raise ConfigError(f"vehicle: unknown vehicle {name_or_path!r} (known: {known})")
-    data = load_toml(p)
+    try:
+        data = load_toml(p)
+    except ConfigError as exc:  # name the field that pointed at the file
+        raise ConfigError(f"vehicle: {exc}") from None
     data.pop("description", None)
     return from_dict(Vehicle, data, "vehicle")
 

@@ -171,6 +171,8 @@ class Controller:
         self.name = name
         self.mod = {"l1": l1, "pd": pd, "pid": pid}[name]
         cls = {"l1": l1.L1Gains, "pd": pd.PDGains, "pid": pid.PIDGains}[name]
+        if not isinstance(raw_gains, dict):  # (`l1 = 3` was a TypeError traceback)
+            raise ConfigError(f"onboard.{name}: must be a [onboard.{name}] table of gains, got {raw_gains!r}")
         self.gains = from_dict(cls, dict(raw_gains), f"onboard.{name}")
         self.J = np.asarray(vehicle.J)
         self.J_inv = vehicle.J_inv

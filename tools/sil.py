@@ -669,7 +669,8 @@ def metrics(out: Path, metrics_start: float = 0.0) -> dict:
 def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
     s: dict[str, Any] = {"scenario": res["scenario"], "controller": res["controller"], "link": res["link"],
                          "bus": res["bus"], "lockstep": lockstep, "sim_time_s": res["sim_time_s"],
-                         "wall_time_s": res["wall_time_s"], "rtf": res["rtf"]}
+                         "wall_time_s": res["wall_time_s"], "rtf": res["rtf"],
+                         "metrics_start": float(res.get("metrics_start", 0.0))}
     if out is not None:
         s.update(metrics(out, float(res.get("metrics_start", 0.0))))
     ob, pl, gr = res["onboard"], res["plant"], res["ground"]
@@ -726,6 +727,11 @@ def table(s: dict) -> str:
         f"  sim {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall with start-up (the loop's RTF {s['rtf']:.2f}); "
         f"link dropped {s['link_dropped']}; failsafe events {s['failsafe_events']}; final state {s['final_state']}",
     ]
+    ms = s.get("metrics_start", 0.0) or 0.0
+    m = s.get("pos_err_mean")
+    if (m is None or not math.isfinite(m)) and s["sim_time_s"] <= ms:
+        lines.append(f"  (n/a: the errors are averaged from [ground] metrics_start = {ms:g} s, after the start "
+                     f"transient; this run flew {s['sim_time_s']:.1f} s)")
     if not s["lockstep"]:
         sched = s.get("scheduling", {})
         lines.append(f"  real time: deadline misses {100 * s['deadline_miss_ratio']:.2f} %, "
@@ -739,9 +745,10 @@ def table(s: dict) -> str:
 
 
 def _ms(m: Any, sd: Any) -> str:
+    """mean [std], to 3 significant digits (L1's Psi on hover is ~4e-5: '0.0000' said nothing)."""
     if m is None or not math.isfinite(m):
         return "n/a"
-    return f"{m:.4f} [{sd:.4f}]"
+    return f"{m:.3g} [{sd:.3g}]"
 
 
 # --- the command --------------------------------------------------------------------------------
@@ -871,7 +878,9 @@ def run(args: argparse.Namespace) -> int:
                                 progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
                                 pin=not args.no_pin, rt_priority=args.rt_priority)
         except RuntimeError as exc:
-            print(f"sil: {exc}", file=sys.stderr)
+            left = ", ".join(p.name for n in RUN_FILES for p in out.glob(n))
+            print(f"sil: {exc}\nsil: no summary.json (the run did not finish); what was written is in {out}/: "
+                  f"{left or 'nothing'}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:
             print(f"sil: interrupted; all processes stopped, logs closed in {out}/", file=sys.stderr)

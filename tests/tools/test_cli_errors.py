@@ -86,6 +86,7 @@ def test_dashboard_bad_port_is_one_line(tmp_path):
     # ms, and for one IMU sample per ms)
     ("ground", "period = 10", "ground.period"),
     ("plant", "imu_rate = 500.0", "plant.imu_rate"),
+    ("onboard", "l1 = 3", "onboard.l1: must be a [onboard.l1] table"),  # (a TypeError traceback)
 ])
 def test_bad_role_field_is_named(tmp_path, section, line, field):
     sc = _scenario(tmp_path, f"[{section}]\n", f"[{section}]\n{line}\n")
@@ -109,3 +110,9 @@ def test_process_and_tool_flags_refuse_bad_numbers(args, flag, tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     last = p.stderr.strip().splitlines()[-1]
     assert f"argument {flag}: must be" in last, p.stderr
+
+
+def test_a_missing_vehicle_file_is_named_as_the_vehicle_field(tmp_path):
+    sc = _scenario(tmp_path, 'vehicle = "paper-exp"', 'vehicle = "nosuch.toml"')
+    p = geol1("sil", "--bus", "inproc", "--headless", "--scenario", sc, "--out", str(tmp_path / "run"))
+    assert p.returncode == 1 and "vehicle: nosuch.toml: no such config file" in p.stderr, p.stderr
