@@ -86,4 +86,6 @@ def test_clip_to_ball():
     inside = np.linalg.norm(th, axis=-1) <= TH_MAX
     np.testing.assert_array_equal(c[inside], th[inside])
     np.testing.assert_allclose(np.cross(c, th), 0.0, atol=1e-12)  # radial
+    np.testing.assert_allclose(np.linalg.norm(c[~inside], axis=-1), TH_MAX, rtol=1e-12)  # onto the sphere
+    assert np.all(np.sum(c[~inside] * th[~inside], axis=-1) > 0)  # same direction, not flipped
     np.testing.assert_array_equal(clip_to_ball(np.array([np.nan, 1.0, 0.0]), TH_MAX), 0.0)

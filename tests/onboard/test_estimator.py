@@ -186,3 +186,34 @@ def test_mocap_alone_corrects_every_axis():
     s, R, errs = _fly(s0, g, 16.0, b=np.array([0.03, 0.0, 0.0]))
     assert math.degrees(errs[-100:].max()) < 1.0
     assert abs(s.b_est[0] - 0.03) < 0.005
+
+
+def test_accelerometer_gate_is_relative_to_g():
+    """The gravity weight falls linearly with | |a_m|/g - 1 |, zero at acc_gate (0.15): at 1.05 g
+    it is 2/3 of k_acc, at 0.9 g 1/3 (an absolute |a_m - g| gate in m/s^2 passed the old test)."""
+    g = est.EstimatorGains()
+    for n, frac in ((1.05, 1 - 0.05 / 0.15), (0.9, 1 - 0.1 / 0.15), (1.149, 1 - 0.149 / 0.15)):
+        _, w_acc = est.correction(np.eye(3), np.array([0.0, 0.0, -n * G]), g, None)
+        assert w_acc == pytest.approx(g.k_acc * frac, rel=1e-9), n
+
+
+def test_a_gap_is_propagated_by_dt_max_only():
+    """A 0.5 s hole in the samples: the rate of the sample after it is integrated over dt_max
+    (0.01 s), not over the hole (documented in EstimatorGains; only the flag was tested)."""
+    g = est.EstimatorGains()
+    level = np.array([0.0, 0.0, -G])
+    s, _ = est.step(est.init(), ImuSample(1.0, np.zeros(3), level), g)
+    s2, tel = est.step(s, ImuSample(1.5, np.array([0.0, 0.0, 1.0]), level), g)  # 1 rad/s of yaw
+    yaw = math.atan2(s2.R_est[1, 0], s2.R_est[0, 0])
+    assert tel.gap and yaw == pytest.approx(g.dt_max * 1.0, rel=1e-6)
+
+
+def test_gyro_bias_estimate_is_clamped():
+    """|b_est| <= bias_max per axis after every step, whatever it starts from or is driven to."""
+    g = est.EstimatorGains()
+    level = np.array([0.0, 0.0, -G])
+    s, _ = est.step(est.init(b0=np.array([1.0, -2.0, 0.5])), ImuSample(0.0, np.zeros(3), level), g)
+    for k in range(1, 50):
+        tilt = exp(np.array([0.4, 0.0, 0.0]))  # a persistent tilt error drives the bias integral
+        s, _ = est.step(s, ImuSample(k * 1e-3, np.zeros(3), -G * tilt[2, :]), g)
+        assert np.all(np.abs(s.b_est) <= g.bias_max + 1e-12)

@@ -7,7 +7,6 @@ reason per rejected frame, and what it returns has passed the value checks.
 from __future__ import annotations
 
 import math
-import struct
 
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -116,8 +115,11 @@ def test_nan_inf_and_out_of_range_fields(v):
 
 
 def test_case_count_is_at_least_10000():
-    # decoder-only cases; each case decodes with an unsigned and a signing codec
-    assert N_CASES["random"] + N_CASES["mutated"] + N_CASES["values"] >= 10_000
+    # decoder-only cases (each decodes with an unsigned and a signing codec): the settings the
+    # fuzz tests above really run with, read off them, not the constants they were built from
+    ran = sum(t._hypothesis_internal_use_settings.max_examples  # (hypothesis keeps them on the test)
+              for t in (test_random_bytes, test_mutated_valid_frames, test_nan_inf_and_out_of_range_fields))
+    assert ran >= 10_000
 
 
 # ---- the subscriber path through a live Zenoh session -------------------------------------
@@ -185,5 +187,5 @@ def teardown_module(_):
 
 def test_struct_sanity():  # the fuzz inputs above really are MAVLink 2 frames when unmutated
     for f in VALID:
-        assert f[0] == 0xFD and len(f) == 12 + f[1]
-        assert struct.unpack("<H", f[-2:])[0] >= 0
+        assert f[0] == 0xFD and len(f) == 12 + f[1] and frame_intact(f)  # (the CRC too)
+        assert RX.decode(f) is not None
