@@ -851,7 +851,11 @@ def run(args: argparse.Namespace) -> int:
                 rate = f"RTF {(t - last[0]) / (wall - last[1]):.2f} since the last line"
             else:
                 rate = "with start-up"
-            print(f"sil: t = {t:6.1f} / {dur:.0f} s  ({wall:.1f} s wall, {rate})", flush=True)
+            try:
+                print(f"sil: t = {t:6.1f} / {dur:.0f} s  ({wall:.1f} s wall, {rate})", flush=True)
+            except BrokenPipeError:  # `geol1 sil | head -1`: the reader left; the flight goes on
+                args.quiet = True  # (QA: it aborted the flight, exit 0, no summary.json)
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         last[:] = (t, wall)
 
     dash = None if args.headless else open_dashboard(out, args)
