@@ -164,6 +164,11 @@ def _export(args: argparse.Namespace) -> int:
     if not rows:
         print(f"geol1 log export: no JSON messages on {wanted} in {args.file}", file=sys.stderr)
         return 1
+    unmatched = [w for w in wanted if not any(t == w or t.endswith(w) for t in rows)]
+    if unmatched:  # (QA: silently ignored when another --topic matched)
+        print(f"geol1 log export: no JSON messages on {unmatched} in {args.file} (topics exported: "
+              f"{', '.join(rows)}); nothing written", file=sys.stderr)
+        return 1
     out_dir = None
     if args.output and (len(rows) > 1 or Path(args.output).is_dir()):
         out_dir = Path(args.output)

@@ -207,6 +207,10 @@ def test_log_cli_info_and_export(tmp_path, capsys):
                        "-o", str(csv_path)]) == 0
     lines = csv_path.read_text().splitlines()
     assert len(lines) == n + 1 and "theta_hat[2]" in lines[0].split(",")
+    # a --topic that matches nothing is an error even when another one matches (nothing written)
+    assert geol1_main(["log", "export", str(p), "--topic", "onboard/GEOL1_L1_TELEMETRY", "--topic", "nope",
+                       "--csv", "-o", str(tmp_path / "none")]) == 1
+    assert "['nope']" in capsys.readouterr().err and not (tmp_path / "none").exists()
     assert geol1_main(["log", "info", str(p)]) == 0
     assert "GEOL1_L1_TELEMETRY" in capsys.readouterr().out
 
