@@ -96,3 +96,22 @@ def test_C_map_is_derivative_of_e_R(w1, w2):
     num = (so3.e_R(R @ so3.exp(Om * h), R_d) - so3.e_R(R @ so3.exp(-Om * h), R_d)) / (2 * h)
     ana = so3.C(R_d.T @ R) @ Om
     np.testing.assert_allclose(num, ana, atol=1e-6 * (1 + np.linalg.norm(Om)))
+
+
+def test_reorthonormalize_of_a_reflected_matrix_is_a_rotation():
+    """The polar factor of a near-reflection (det < 0) is a reflection: the sign fix keeps
+    det = +1 (QA: removing it passed every test)."""
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        R = so3.exp(rng.normal(size=3))
+        M = R @ np.diag([1.0, 1.0, -1.0]) + 1e-6 * rng.normal(size=(3, 3))  # det ~ -1
+        Q = so3.reorthonormalize(M)
+        assert np.linalg.det(Q) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(Q.T @ Q, np.eye(3), atol=1e-12)
+
+
+def test_angle_is_finite_for_a_trace_rounded_past_its_bounds():
+    """A trace a rounding error above 3 (or below -1) would give arccos NaN without the clip
+    (tools.reproduce uses `angle` on logged rotations)."""
+    assert so3.angle(np.eye(3) * (1 + 1e-15)) == 0.0
+    assert so3.angle(np.diag([1.0, -1.0, -1.0]) * (1 + 1e-15)) == pytest.approx(np.pi)

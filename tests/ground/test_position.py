@@ -12,6 +12,7 @@ from scipy.linalg import expm
 
 from geol1 import so3
 from geol1.config import ConfigError
+from geol1.desired import R_d_from_thrust, b1d_from_psi
 from geol1.frames import e3
 from geol1.ground import position as P
 from geol1.ground.position import (
@@ -271,6 +272,10 @@ def test_non_finite_input_never_propagates_and_state_is_kept():
         for k in ("F", "F_dot", "F_ddot", "R_d", "Omega_d", "dOmega_d"):
             assert np.all(np.isfinite(getattr(sp, k))), k
         np.testing.assert_allclose(sp.F, -M * G * e3 - M * s.sigma_f)  # safe hover thrust
+        # the commanded heading is kept when it is finite (else 0), in psi and in R_d's heading
+        psi = br.psi if math.isfinite(br.psi) else 0.0
+        assert sp.psi == psi
+        np.testing.assert_allclose(sp.R_d, R_d_from_thrust(sp.F, b1d_from_psi(psi)), atol=1e-12)
         np.testing.assert_allclose(sp.R_d[:, 2], -sp.F / np.linalg.norm(sp.F))
         sd, sp_c, tel_c = position_deriv(s, bm, br, g, VEH)
         assert not tel_c.valid

@@ -88,8 +88,11 @@ def test_key_file_formats(tmp_path):
     ("HIL_SENSOR", {"xgyro": 1e6}, "outside"),
     ("HIL_ACTUATOR_CONTROLS", {"controls": [1.5] + [0.0] * 15}, "outside"),
     ("GEOL1_THRUST_SETPOINT", {"q_d": [0, 0, 0, 0]}, "quaternion"),
+    ("GEOL1_THRUST_SETPOINT", {"q_d": [1.15, 0, 0, 0]}, "quaternion"),  # (bound 1 +- 0.1)
     ("GEOL1_THRUST_SETPOINT", {"q_d": [1, 0, 0, 0], "F": [0, 0, -5e3]}, "outside"),
     ("ATTITUDE_QUATERNION", {"q1": 2.0}, "quaternion"),
+    ("ATTITUDE_QUATERNION", {"q1": 1.15}, "quaternion"),  # the bound is 1 +- 0.1, not a loose one
+    ("ATTITUDE_QUATERNION", {"q1": 0.85}, "quaternion"),
     ("GEOL1_L1_TELEMETRY", {"q_hat": [1, 0, 0, 0], "q_d": [1, 0, 0, 0], "theta_hat": [math.nan, 0, 0]}, "non-finite"),
 ])
 def test_bad_values_are_counted_invalid_not_raised(name, fields, why):
@@ -136,3 +139,19 @@ def test_json_schema_describes_fields():
     s = json_schema("GEOL1_THRUST_SETPOINT")
     assert s["properties"]["F"]["maxItems"] == 3 and s["properties"]["seq"]["type"] == "integer"
     assert s["properties"]["F"]["description"] == "units: N"
+
+
+def test_decode_values_refuses_a_good_frame_of_another_message_with_the_same_crc_extra():
+    """A key carries one message: a good frame of another one is `invalid` and gives None, even
+    when the two messages share their CRC extra byte, so the CRC cannot tell them apart (QA: the
+    fast path's id check could be dropped and an ALTITUDE frame read as actuator values)."""
+    from geol1.protocols.codec import MSG_CLASSES
+
+    cls = MSG_CLASSES["HIL_ACTUATOR_CONTROLS"]
+    twins = [c for c in MSG_CLASSES.values() if c is not cls and c.crc_extra == cls.crc_extra]
+    assert twins, "no message shares HIL_ACTUATOR_CONTROLS's CRC extra in this dialect"
+    c = Codec()
+    for other in twins:
+        frame = Codec(validate=False).pack(other.msgname)  # (all fields zero)
+        before = c.stats.invalid
+        assert c.decode_values(frame, cls) is None and c.stats.invalid == before + 1, other.msgname
