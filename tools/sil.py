@@ -447,8 +447,11 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
                 elif el - sim_t_since > (stall_s if sim_t is not None else max(stall_s, STARTUP_S)):
                     at = "before its first tick" if sim_t is None else f"at t = {sim_t:.1f} s"
                     waited = stall_s if sim_t is not None else max(stall_s, STARTUP_S)
+                    stopped = [n for n, p in procs.items() if _proc_state(p.pid) in ("T", "t")]
+                    who = (f"{', '.join(stopped)} {'is' if len(stopped) == 1 else 'are'} stopped (SIGSTOP?)"
+                           if stopped else "a process stopped answering")
                     failure = (f"lockstep stalled: the plant's sim time has not advanced for {waited:.0f} s "
-                               f"of wall time ({at}); a process stopped answering")
+                               f"of wall time ({at}); {who}")
                     break
             if timeout is not None and el > timeout:
                 failure = f"timeout after {timeout:.0f} s"
@@ -577,6 +580,15 @@ def merge_process_logs(out: Path, meta: dict) -> int:
 
 
 STARTUP_S = 60.0  # s of wall time the lockstep stall watch allows the start-up handshake
+
+
+def _proc_state(pid: int) -> str:
+    """The process's state letter from /proc (R, S, T stopped, Z ...; "" when unknown)."""
+    try:
+        st = Path(f"/proc/{pid}/stat").read_text()
+        return st[st.rindex(")") + 2]
+    except (OSError, ValueError, IndexError):
+        return ""
 
 
 def _progress_time(path: Path) -> float | None:

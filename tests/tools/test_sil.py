@@ -476,7 +476,7 @@ def test_inproc_cpu_breakdown_accounts_for_each_node_and_the_logger(tmp_path):
 def test_supervisor_stops_a_stalled_lockstep(tmp_path):
     """A process that stops answering without exiting (SIGSTOP) would hold the lockstep clock
     for ever: the watchdog stops the run with a clear message and the logs closed."""
-    with pytest.raises(RuntimeError, match="lockstep stalled"):
+    with pytest.raises(RuntimeError, match="lockstep stalled.*onboard is stopped"):  # (named: QA)
         run_zenoh("hover", out=tmp_path / "run", duration=120.0, lockstep=True, pause_after=("onboard", 8.0),
                   stall_s=6.0, timeout=240)
     assert is_indexed(tmp_path / "run" / "flight.mcap")
