@@ -294,3 +294,26 @@ def test_chunked_statustext_joins_whole_in_the_event_list():
         "id": np.full(n, 9.0), "chunk_seq": np.arange(n, dtype=float)}}
     _, status = events_of(topics)
     assert [e.text for e in status] == [f"[onboard] {text}"] and status[0].severity == 2
+
+
+def test_a_merged_flight_log_stands_for_its_sources(tmp_path):
+    """After `geol1 log merge plant.mcap onboard.mcap ground.mcap -o flight.mcap` (it keeps the
+    sources) a run directory holds the flight twice: only flight.mcap is read, whether the
+    directory or one of its files is opened (QA: events and failsafes counted twice)."""
+    from geol1.protocols.mcap_log import McapLogger
+    from geol1.protocols.codec import Codec
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "summary.json").write_text("{}")
+    c = Codec()
+    for name in ("plant", "onboard", "ground", "flight", "notes"):
+        log = McapLogger(run / f"{name}.mcap", timer=False, poses=False)
+        log.record(f"geol1/quad0/{name}/HEARTBEAT", c.pack("HEARTBEAT"), 1, 1)
+        log.close()
+    want = ["flight.mcap", "notes.mcap"]
+    assert [f.name for f in source.run_files(run)] == want
+    assert [f.name for f in source.run_files(run / "plant.mcap")] == want
+    assert [f.name for f in source.run_files(run / "plant.mcap", siblings=False)] == ["plant.mcap"]
+    (run / "flight.mcap").unlink()  # a run still being written (--follow): the per-process logs
+    assert [f.name for f in source.run_files(run)] == ["ground.mcap", "notes.mcap", "onboard.mcap", "plant.mcap"]

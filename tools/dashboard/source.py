@@ -170,7 +170,9 @@ def run_files(path: str | Path, *, siblings: bool = True) -> list[Path]:
 
     A directory gives all its *.mcap; a file in a run directory (one with a summary.json) brings
     its siblings along unless ``siblings=False``. A truncated file whose recovered copy
-    (``<name>.recovered.mcap``) sits next to it is replaced by that copy.
+    (``<name>.recovered.mcap``) sits next to it is replaced by that copy. A merged flight.mcap
+    beside the per-process logs it was merged from (`geol1 log merge` keeps its sources) stands
+    for them: they are not read again (QA: every event and failsafe counted twice).
     """
     p = Path(path)
     first = resolve_log(p)
@@ -181,7 +183,13 @@ def run_files(path: str | Path, *, siblings: bool = True) -> list[Path]:
     else:
         return [first]
     names = {f.name for f in files}
-    named = None if p.is_dir() else first  # a file asked for by name is always read
+    merged = "flight.mcap" if "flight.mcap" in names else (
+        "flight.recovered.mcap" if "flight.recovered.mcap" in names else None)
+    if merged is not None:
+        sources = {f"{n}{ext}" for n in ("plant", "onboard", "ground") for ext in (".mcap", ".recovered.mcap")}
+        files = [f for f in files if f.name not in sources]  # (a named source: the merged file is its flight)
+        names = {f.name for f in files}
+    named = None if p.is_dir() or merged is not None else first  # a file asked for by name is always read
     return [
         f for f in files if f.name.replace(".mcap", ".recovered.mcap") not in names or f == named
     ]
