@@ -217,3 +217,27 @@ def test_gyro_bias_estimate_is_clamped():
         tilt = exp(np.array([0.4, 0.0, 0.0]))  # a persistent tilt error drives the bias integral
         s, _ = est.step(s, ImuSample(k * 1e-3, np.zeros(3), -G * tilt[2, :]), g)
         assert np.all(np.abs(s.b_est) <= g.bias_max + 1e-12)
+
+
+def test_mocap_latency_compensation_uses_the_capture_samples_history():
+    """R_m G(t_m)^T G(t) with G(t_m) the gyro-only attitude *at* the capture's sample: for a
+    mocap frame that is the gyro-only attitude at t_m, the result is the gyro-only attitude now,
+    to rounding, in both implementations (an off-by-one sample in the history is a 1 mrad error
+    at 1 rad/s; the closed-loop test above tolerated it)."""
+    g = est.EstimatorGains(k_acc=0.0, k_yaw=0.0, k_I=0.0)
+    w = np.array([0.3, -0.5, 1.0])  # rad/s
+    s = est.init()
+    for k in range(40):
+        s, _ = est.step(s, ImuSample(k * 1e-3, w, np.array([0.0, 0.0, -G])), g)
+    for t_m in (0.020, 0.031, 0.038):
+        G_m = next(np.array(h).reshape(3, 3) for th, h in s.hist if abs(th - t_m) < 1e-12)
+        now = est.mocap_now(G_m, t_m, s)
+        np.testing.assert_allclose(now, np.array(s.G).reshape(3, 3), atol=1e-12)
+        x = est.to_fast(s)  # the float kernel's own history lookup, through one step with that mocap
+        ref, _ = est.step(s, ImuSample(0.040, w, np.array([0.0, 0.0, -G])), est.EstimatorGains(k_acc=0.0, k_I=0.0),
+                          G_m, 1.0, t_m)
+        xf = est.step_fast(x, 0.040, tuple(w), (0.0, 0.0, -G), est.EstimatorGains(k_acc=0.0, k_I=0.0),
+                           tuple(G_m.reshape(-1)), 1.0, t_m)[0]
+        np.testing.assert_allclose(np.array(xf.R).reshape(3, 3), ref.R_est, atol=1e-12)
+        np.testing.assert_allclose(ref.R_est, np.array(est.step(s, ImuSample(0.040, w, np.array([0.0, 0.0, -G])),
+                                                                 g)[0].R_est), atol=1e-12)  # no innovation
