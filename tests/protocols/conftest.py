@@ -21,10 +21,9 @@ def zenoh_pair():
     a.close()
 
 
-_probes: dict[int, object] = {}
-
-
 def _alive_probe(bus) -> set[str]:
-    if id(bus) not in _probes:
-        _probes[id(bus)] = bus.watch_alive()
+    # the watch is kept on the bus itself: a cache keyed by id(bus) handed a new bus that reused a
+    # closed one's id the old watch, so its peers never showed and the fixture timed out (flaky)
+    if getattr(bus, "_test_alive_probe", None) is None:
+        bus._test_alive_probe = bus.watch_alive()
     return bus.alive()
