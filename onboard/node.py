@@ -723,7 +723,7 @@ class OnboardNode:
                  codec: Any = None, ground_period: int = GROUND_PERIOD) -> None:
         # the scenario's [ground] period (ticks): the lockstep waits for the ground's frames of
         # each of its ticks (QA: a ground at period 12 or 16 stalled every lockstep run)
-        self.GROUND_PERIOD = int(ground_period)
+        self.ground_period = int(ground_period)
         from geol1.protocols import mavlink_geol1 as dialect
         from geol1.protocols.bus import Node
         from geol1.protocols.codec import MSG_CLASSES, Codec
@@ -843,7 +843,7 @@ class OnboardNode:
         the ground is still computing. The same frames are due at every tick either way."""
         if not self.lockstep or not self.ground_alive:
             return True
-        j_last = math.floor((k - 0.5 - self.lookahead_ticks) / self.GROUND_PERIOD + 1e-9) * self.GROUND_PERIOD
+        j_last = math.floor((k - 0.5 - self.lookahead_ticks) / self.ground_period + 1e-9) * self.ground_period
         if j_last < 0:
             return True
         return self.tracker.complete_t >= j_last * DT - 1e-7

@@ -431,10 +431,12 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
                 failure = (f"{late} did not finish within {finish_grace_s:.0f} s after the {first_done[0]} "
                            f"ended (a process that hung or was stopped)")
                 break
-            if kill_after is not None and not killed and (_progress_time(out / "plant.log") or 0.0) >= kill_after[1]:
+            t_sim = (_progress_time(out / "plant.log") or 0.0) if (kill_after and not killed) or (
+                pause_after and not paused) else 0.0  # (tests only: the plant's reported sim time)
+            if kill_after is not None and not killed and t_sim >= kill_after[1]:
                 procs[kill_after[0]].send_signal(kill_after[2] if len(kill_after) > 2 else signal.SIGKILL)
                 killed = True
-            if pause_after is not None and not paused and (_progress_time(out / "plant.log") or 0.0) >= pause_after[1]:
+            if pause_after is not None and not paused and t_sim >= pause_after[1]:
                 procs[pause_after[0]].send_signal(signal.SIGSTOP)
                 paused = True
             if lockstep and stall_s and el - last_check > 1.0:
@@ -844,7 +846,7 @@ def run(args: argparse.Namespace) -> int:
     ctl = args.controller or load_scenario(args.scenario).section("onboard").get("controller", "l1")
     out = Path(args.out) if args.out else _fresh_run_dir(Path("runs"), f"{Path(args.scenario).stem}-{ctl}")
     out.mkdir(parents=True, exist_ok=True)
-    old = sorted(p.name for n in RUN_FILES for p in out.glob(n))
+    old = [n for n in RUN_FILES if (out / n).exists()]
     if old:  # a re-used --out: the dashboard and `log` read every log there, so none may be stale
         print(f"sil: replacing the previous run's files in {out} ({', '.join(old)})", file=sys.stderr)
         for n in old:
@@ -894,7 +896,7 @@ def run(args: argparse.Namespace) -> int:
                                 progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
                                 pin=not args.no_pin, rt_priority=args.rt_priority)
         except RuntimeError as exc:
-            left = ", ".join(p.name for n in RUN_FILES for p in out.glob(n))
+            left = ", ".join(n for n in RUN_FILES if (out / n).exists())
             print(f"sil: {exc}\nsil: no summary.json (the run did not finish); what was written is in {out}/: "
                   f"{left or 'nothing'}", file=sys.stderr)
             return 1

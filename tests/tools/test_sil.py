@@ -522,11 +522,9 @@ def _children(pid: int) -> list[int]:
 
 
 def _running(pid: int) -> bool:
-    try:
-        st = open(f"/proc/{pid}/stat").read()
-    except OSError:
-        return False
-    return st[st.rindex(")") + 2] not in "ZX"  # (a zombie has exited)
+    from geol1.tools.sil import _proc_state
+
+    return _proc_state(pid) not in ("", "Z", "X")  # (a zombie has exited)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG")
