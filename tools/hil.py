@@ -252,7 +252,7 @@ def run_hil(scenario: str, root: Path, *, controller: str | None = None, link: s
         "imu_failures": bst["imu_failures"],
         "imu_start_errors": bst["imu_start_errors"],
         "nonfinite_rejected": bst["nonfinite_rejected"],
-        "rc_killed": bst["killed"],
+        "rc_killed": bst["kill_seen"],  # latched: close() disarms, which clears the gate's kill
         "gyro_bias_calibrated": [d.gyro_bias.tolist() for d in backend.imu.devices],
         "gyro_bias_true": gyro_bias_true,
         "battery_V": bst["battery_V"],

@@ -15,16 +15,28 @@ documented orientation on the frame (ArduPilot's `AHRS_ORIENTATION` = None on Na
 None of these could be checked against a board here; the bench test in the README checks every
 sign (tilt nose-down, roll right, yaw right).
 
-Health (`ImuDevice.read` returns None and records why): SPI error, a frame of all 0x00 or all
-0xFF bytes (a chip that stopped answering: MISO floating or held), non-finite values, or
-`stuck_limit` bit-identical frames in a row (real sensor noise is several LSB per sample, so a
-frozen output is a dead chip). `RedundantImu` falls back to the next started IMU when the active
-one fails.
+Health (`ImuDevice.read` returns None and records why). A *bad frame* is an SPI error, a frame of
+all 0x00 or all 0xFF bytes (MISO floating or held: a chip that stopped answering, or one EMI hit)
+or a non-finite value: it is counted (`health.bad_frames`, `health.errors`) and dropped, and the
+chip is declared failed only after `bad_frame_limit` bad frames in a row (one glitch is not a dead
+chip). `stuck_limit` bit-identical frames in a row also fail it (real sensor noise is several LSB
+per sample, so a frozen output is a dead chip).
+
+`RedundantImu` reads the active IMU; on a dropped frame it returns the next healthy IMU's sample
+for that read (no tick lost, no switch); on a failure it falls back to the next healthy IMU. A
+failed IMU is re-probed every `retry_every` reads (every read while no IMU is healthy): WHO_AM_I,
+a read-back of its configuration registers (no writes, no reset: nothing in the 1 kHz loop
+sleeps) and one good frame bring it back with its start-up gyro bias. A recovered IMU becomes
+available as a fallback again; the active IMU is not switched back to it (no step between two
+chips' biases in flight), except when no IMU was active. A chip whose registers were reset (a
+brown-out) fails the read-back and stays failed until a restart re-configures and re-calibrates it.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,13 +66,18 @@ def axis_map(spec: str) -> np.ndarray:
 class ImuConfig:
     """axes: chip -> body map; calib_samples: gyro-bias samples at start-up (vehicle still);
     calib_max_std: the largest gyro std (rad/s) accepted as "still"; calib_accel_tol: allowed
-    | |accel| - g0 | (m/s^2) while calibrating; stuck_limit: identical frames that mean a dead chip."""
+    | |accel| - g0 | (m/s^2) while calibrating; stuck_limit: identical frames that mean a dead chip;
+    bad_frame_limit: bad frames in a row that mean a dead chip (fewer are dropped one by one);
+    sample_period_s: the chip's output period (s): calibration reads are paced at it, so
+    `calib_samples` reads are that many distinct chip samples."""
 
     axes: str
     calib_samples: int = 500
     calib_max_std: float = 0.02
     calib_accel_tol: float = 1.0
     stuck_limit: int = 50
+    bad_frame_limit: int = 5
+    sample_period_s: float = 1e-3
 
     def __post_init__(self) -> None:
         axis_map(self.axes)
@@ -68,6 +85,9 @@ class ImuConfig:
         require(self.calib_max_std > 0, "calib_max_std", "must be > 0")
         require(self.calib_accel_tol > 0, "calib_accel_tol", "must be > 0")
         require(self.stuck_limit >= 2, "stuck_limit", "must be >= 2")
+        require(self.bad_frame_limit >= 1, "bad_frame_limit", "must be >= 1")
+        require(0 < self.sample_period_s < 1 and math.isfinite(self.sample_period_s),
+                "sample_period_s", "must be in (0, 1) s")
 
 
 MPU9250_AXES = "y,x,-z"
@@ -89,18 +109,29 @@ class BodySample:
 
 @dataclass
 class ImuHealth:
+    """ok False = failed (reason says why); bad_frames: dropped frames (all 0x00/0xFF, non-finite),
+    errors: SPI errors, bad_run: bad frames or errors in a row, stuck_run: identical frames in a
+    row, last_bad: why the last frame was dropped; recoveries: times a failed chip came back."""
+
     ok: bool = True
     reason: str = ""
     bad_frames: int = 0
     errors: int = 0
+    bad_run: int = 0
     stuck_run: int = 0
+    last_bad: str = ""
+    recoveries: int = 0
 
 
 class ImuDevice:
     """One chip with its axis map, gyro bias and health bookkeeping."""
 
-    def __init__(self, chip: Chip, cfg: ImuConfig, mag_axes: str | None = None) -> None:
+    def __init__(self, chip: Chip, cfg: ImuConfig, mag_axes: str | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         self.chip = chip
+        self._clock = clock
+        self._sleep = sleep
         self.cfg = cfg
         self.C = axis_map(cfg.axes)
         self.C_mag = axis_map(mag_axes) if mag_axes else self.C
@@ -123,16 +154,24 @@ class ImuDevice:
         self.started = True
 
     def calibrate(self) -> None:
-        """Gyro bias = mean body gyro over `calib_samples` reads while the vehicle is still."""
+        """Gyro bias = mean body gyro over `calib_samples` reads while the vehicle is still, one
+        read per `sample_period_s` (sleeps to each deadline; a late read is not made up for), so
+        the mean covers that many distinct chip samples."""
         n = self.cfg.calib_samples
+        T = self.cfg.sample_period_s
         g = np.empty((n, 3))
         a = np.empty((n, 3))
         i = 0
         tries = 0
+        t_next = self._clock()
         while i < n:
             tries += 1
             if tries > 3 * n:
                 raise ProbeError(f"{self.name}: too many bad frames during gyro calibration")
+            wait = t_next - self._clock()
+            if wait > 0:
+                self._sleep(wait)
+            t_next = max(t_next + T, self._clock())
             s = self._read_body(apply_bias=False)
             if s is None:
                 continue
@@ -155,17 +194,25 @@ class ImuDevice:
         self.health.ok = False
         self.health.reason = reason
 
+    def _bad(self, why: str) -> None:
+        """Drop this frame; fail the chip after `bad_frame_limit` of them in a row."""
+        h = self.health
+        h.bad_run += 1
+        h.last_bad = why
+        if h.bad_run >= self.cfg.bad_frame_limit:
+            self._fail(why if h.bad_run == 1 else f"{h.bad_run} bad frames in a row, last: {why}")
+
     def _read_body(self, apply_bias: bool = True) -> BodySample | None:
         try:
             s = self.chip.read()
         except (OSError, ValueError) as exc:
             self.health.errors += 1
-            self._fail(f"SPI error: {exc}")
+            self._bad(f"SPI error: {exc}")
             return None
         raw = s.raw
         if raw and (raw.count(0) == len(raw) or raw.count(0xFF) == len(raw)):
             self.health.bad_frames += 1
-            self._fail(f"frame of all 0x{raw[0]:02x} bytes (chip not answering)")
+            self._bad(f"frame of all 0x{raw[0]:02x} bytes (chip not answering)")
             return None
         if raw == self._last_raw:
             self.health.stuck_run += 1
@@ -180,13 +227,42 @@ class ImuDevice:
             gyro = gyro - self.gyro_bias
         accel = self.C @ s.accel
         if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and math.isfinite(s.temperature)):
-            self._fail("non-finite reading")
+            self.health.bad_frames += 1
+            self._bad("non-finite reading")
             return None
+        self.health.bad_run = 0
         mag = None if s.mag is None else self.C_mag @ s.mag
         return BodySample(gyro=gyro, accel=accel, temperature=s.temperature, source=self.name, mag=mag)
 
+    def try_recover(self) -> bool:
+        """A failed, started chip: WHO_AM_I, configuration read-back, one good frame -> healthy
+        again (same gyro bias). False (and still failed, reason updated) otherwise."""
+        if not self.started or self.health.ok:
+            return self.health.ok
+        try:
+            self.chip.probe()
+            verify = getattr(self.chip, "verify", None)
+            if verify is not None:
+                verify()
+        except (ProbeError, OSError, ValueError) as exc:
+            self.health.reason = f"re-probe failed: {exc}"
+            return False
+        old = self.health
+        self.health = ImuHealth(bad_frames=old.bad_frames, errors=old.errors,
+                                recoveries=old.recoveries + 1)
+        self._last_raw = None
+        if self._read_body() is None or not self.health.ok:
+            self.health.ok = False
+            self.health.recoveries = old.recoveries
+            self.health.reason = f"re-probe: bad frame ({self.health.last_bad or self.health.reason})"
+            return False
+        return True
+
     def read(self) -> BodySample | None:
-        """One body-frame sample, or None (health.ok False, health.reason says why)."""
+        """One body-frame sample, or None: a dropped frame (health.last_bad says why) or a failed
+        chip (health.ok False, health.reason; a failed chip is not read until `try_recover`)."""
+        if self.started and not self.health.ok:
+            return None
         return self._read_body()
 
     def transfers(self) -> int:
@@ -198,7 +274,7 @@ class ImuDevice:
 
 @dataclass
 class FallbackEvent:
-    """An IMU switch: from -> to, and why (the failed IMU's health reason)."""
+    """An IMU switch: from -> to ("" = no IMU left), and why (the failed IMU's health reason)."""
 
     frm: str
     to: str
@@ -206,19 +282,32 @@ class FallbackEvent:
 
 
 @dataclass
-class RedundantImu:
-    """IMUs in order of preference; the first that starts is active, failures fall back.
+class RecoveryEvent:
+    """A failed IMU read well again after a re-probe; `active`: it became the active IMU."""
 
-    A failed IMU is not retried in flight (a chip that froze once is not trusted again until a
-    restart). `start_errors` keeps why an IMU did not start.
-    """
+    name: str
+    active: bool
+
+
+@dataclass
+class RedundantImu:
+    """IMUs in order of preference; the first that starts is active, failures fall back, a failed
+    IMU is re-probed every `retry_every` reads (module docstring). `start_errors` keeps why an IMU
+    did not start (those are never retried: they were never calibrated); `events` the fallbacks,
+    `recoveries` the recoveries, in order."""
 
     devices: list[ImuDevice]
     active: int = -1
     events: list[FallbackEvent] = field(default_factory=list)
     start_errors: dict[str, str] = field(default_factory=dict)
+    retry_every: int = 1000
+    recoveries: list[RecoveryEvent] = field(default_factory=list)
+    preferred: int = -1  # the first IMU that started
+    _reads: int = 0
+    _retry_next: int = 0
 
     def start(self) -> None:
+        require(self.retry_every >= 1, "retry_every", "must be >= 1 read")
         for i, d in enumerate(self.devices):
             try:
                 d.start()
@@ -233,23 +322,48 @@ class RedundantImu:
             raise ProbeError(
                 "no IMU started: " + "; ".join(f"{k}: {v}" for k, v in self.start_errors.items())
             )
+        self.preferred = self.active
 
     @property
     def active_name(self) -> str:
         return self.devices[self.active].name if self.active >= 0 else ""
 
+    def _healthy(self, exclude: int) -> list[int]:
+        return [j for j, d in enumerate(self.devices)
+                if j != exclude and d.started and d.health.ok]
+
+    def _retry(self) -> None:
+        """Re-probe one failed started IMU (round robin)."""
+        failed = [j for j, d in enumerate(self.devices) if d.started and not d.health.ok]
+        if not failed:
+            return
+        j = next((k for k in failed if k >= self._retry_next), failed[0])
+        self._retry_next = j + 1
+        if self.devices[j].try_recover():
+            became = self.active < 0
+            if became:
+                self.active = j
+            self.recoveries.append(RecoveryEvent(self.devices[j].name, became))
+
     def read(self) -> BodySample | None:
-        """Read the active IMU; on failure switch to the next healthy started one (same call)."""
+        """Read the active IMU. A dropped frame: the next healthy IMU's sample for this read; a
+        failure: switch to the next healthy IMU (same call). None when no IMU gives a sample."""
+        self._reads += 1
+        if self.active < 0 or self._reads % self.retry_every == 0:
+            self._retry()
         while self.active >= 0:
             d = self.devices[self.active]
             s = d.read()
             if s is not None:
                 return s
-            nxt = next(
-                (j for j in range(len(self.devices)) if j != self.active
-                 and self.devices[j].started and self.devices[j].health.ok),
-                -1,
-            )
+            others = self._healthy(self.active)
+            if d.health.ok:  # one dropped frame: borrow another IMU's sample, do not switch
+                for j in others:
+                    s = self.devices[j].read()
+                    if s is not None:
+                        return s
+                return None
+            nxt = others[0] if others else -1
             self.events.append(
                 FallbackEvent(d.name, self.devices[nxt].name if nxt >= 0 else "", d.health.reason)
             )

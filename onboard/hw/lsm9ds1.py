@@ -27,6 +27,15 @@ Source: LSM9DS1 datasheet DocID025715 rev 3. Facts used here:
 
 Each accel/gyro sample costs two transfers (temperature + gyro from 0x15, accel from 0x28); the
 magnetometer (80 Hz) is read every `mag_every` samples.
+
+The magnetometer is not used by onboard's estimator, so it never stops the accel/gyro: a wrong
+magnetometer WHO_AM_I or configuration read-back at start-up, or `mag_bad_limit` bad magnetometer
+frames in a row in flight (SPI error, all 0x00 / 0xFF bytes), disables the magnetometer only
+(`mag_error` says why; the backend reports it) and the chip goes on as an accel/gyro IMU.
+WHO_AM_I is read before any magnetometer register is written, as Emlid's Navio2 driver does
+(its probe reads both WHO_AM_Is first; it then writes CTRL_REG3_M = 0x00, SIM = 0, and reads the
+magnetometer over the same 4-wire bus): on the Navio2 the magnetometer answers reads without
+CTRL_REG3_M being written first.
 """
 
 from __future__ import annotations
@@ -93,6 +102,7 @@ class Lsm9ds1Config:
     accel_bw: int = 0b01  # 211 Hz (BW_SCAL_ODR = 1: bandwidth from BW_XL, not from the ODR)
     mag_range_gauss: int = 4  # Earth's field is 0.25..0.65 gauss: finest resolution
     mag_every: int = 12  # read the 80 Hz magnetometer every 12th 1 kHz sample
+    mag_bad_limit: int = 5  # bad magnetometer frames in a row that disable the magnetometer
     spi_hz: int = 10_000_000  # datasheet max 10 MHz
 
     def __post_init__(self) -> None:
@@ -102,6 +112,7 @@ class Lsm9ds1Config:
         require(0 <= self.gyro_bw <= 3, "gyro_bw", "must be in 0..3")
         require(0 <= self.accel_bw <= 3, "accel_bw", "must be in 0..3")
         require(self.mag_every >= 1, "mag_every", "must be >= 1")
+        require(self.mag_bad_limit >= 1, "mag_bad_limit", "must be >= 1")
         require(0 < self.spi_hz <= 10_000_000, "spi_hz", "must be in (0, 10 MHz]")
 
 
@@ -181,6 +192,18 @@ class Lsm9ds1:
         self._n = 0
         self._k = 0
         self._mag: np.ndarray | None = None
+        self.mag_error = ""  # why the magnetometer was disabled ("" = enabled or absent)
+        self.mag_bad_frames = 0
+        self._mag_bad_run = 0
+
+    @property
+    def mag_enabled(self) -> bool:
+        return self.bus_m is not None and not self.mag_error
+
+    def _disable_mag(self, why: str) -> None:
+        if not self.mag_error:
+            self.mag_error = f"LSM9DS1 magnetometer on {self.cfg.device_m} disabled: {why}"
+        self._mag = None
 
     def transfers(self) -> int:
         return self._n
@@ -194,17 +217,21 @@ class Lsm9ds1:
         write_reg(bus, reg, value, self.cfg.spi_hz)
 
     def probe(self) -> None:
+        """Accel/gyro WHO_AM_I (ProbeError on a mismatch); magnetometer WHO_AM_I (a mismatch or
+        an SPI error disables the magnetometer only)."""
         w = self._read(self.bus_ag, WHO_AM_I, 1)[0]
         if w != WHO_AM_I_AG_VALUE:
             raise ProbeError(
                 f"LSM9DS1 accel/gyro on {self.cfg.device_ag}: WHO_AM_I 0x{w:02x}, expected 0x68"
             )
-        if self.bus_m is not None:
-            w = self._read(self.bus_m, WHO_AM_I, 1)[0]
+        if self.mag_enabled:
+            try:
+                w = self._read(self.bus_m, WHO_AM_I, 1)[0]
+            except OSError as exc:
+                self._disable_mag(f"SPI error reading WHO_AM_I: {exc}")
+                return
             if w != WHO_AM_I_M_VALUE:
-                raise ProbeError(
-                    f"LSM9DS1 magnetometer on {self.cfg.device_m}: WHO_AM_I 0x{w:02x}, expected 0x3D"
-                )
+                self._disable_mag(f"WHO_AM_I 0x{w:02x}, expected 0x3D")
 
     def _verify(self, bus: SpiBus, writes, what: str) -> None:
         for reg, val in writes:
@@ -220,12 +247,44 @@ class Lsm9ds1:
         for reg, val in ag_config_writes(self.cfg):
             self._write(self.bus_ag, reg, val)
         self._verify(self.bus_ag, ag_config_writes(self.cfg), "accel/gyro")
-        if self.bus_m is not None:
-            self._write(self.bus_m, CTRL_REG2_M, 0x04)  # SOFT_RST
-            self._sleep(0.01)
-            for reg, val in m_config_writes(self.cfg):
-                self._write(self.bus_m, reg, val)
-            self._verify(self.bus_m, m_config_writes(self.cfg), "magnetometer")
+        if self.mag_enabled:
+            try:
+                self._write(self.bus_m, CTRL_REG2_M, 0x04)  # SOFT_RST
+                self._sleep(0.01)
+                for reg, val in m_config_writes(self.cfg):
+                    self._write(self.bus_m, reg, val)
+                self._verify(self.bus_m, m_config_writes(self.cfg), "magnetometer")
+            except (ProbeError, OSError) as exc:
+                self._disable_mag(str(exc))
+
+    def verify(self) -> None:
+        """Read back the configuration (no writes): ProbeError on an accel/gyro mismatch; a
+        magnetometer mismatch disables the magnetometer only."""
+        self._verify(self.bus_ag, ag_config_writes(self.cfg), "accel/gyro")
+        if self.mag_enabled:
+            try:
+                self._verify(self.bus_m, m_config_writes(self.cfg), "magnetometer")
+            except (ProbeError, OSError) as exc:
+                self._disable_mag(str(exc))
+
+    def _read_mag(self) -> None:
+        try:
+            raw = self._read(self.bus_m, OUT_X_L_M, XL_LEN, MS)
+            m = decode_xyz(raw)
+            bad = raw.count(0) == len(raw) or raw.count(0xFF) == len(raw)
+            why = f"frame of all 0x{raw[0]:02x} bytes"
+        except (OSError, ValueError) as exc:
+            bad, why = True, f"SPI error: {exc}"
+        if bad:
+            self.mag_bad_frames += 1
+            self._mag_bad_run += 1
+            self._mag = None
+            if self._mag_bad_run >= self.cfg.mag_bad_limit:
+                self._disable_mag(f"{self._mag_bad_run} bad frames in a row, last: {why}")
+            return
+        self._mag_bad_run = 0
+        km = mag_scale(self.cfg)
+        self._mag = np.array([m[0] * km, m[1] * km, m[2] * km])
 
     def read(self) -> ChipSample:
         gt = self._read(self.bus_ag, OUT_TEMP_L, GT_LEN)
@@ -233,10 +292,8 @@ class Lsm9ds1:
         t, g = decode_gt(gt)
         a = decode_xyz(xl)
         ka, kg = accel_scale(self.cfg), gyro_scale(self.cfg)
-        if self.bus_m is not None and self._k % self.cfg.mag_every == 0:
-            m = decode_xyz(self._read(self.bus_m, OUT_X_L_M, XL_LEN, MS))
-            km = mag_scale(self.cfg)
-            self._mag = np.array([m[0] * km, m[1] * km, m[2] * km])
+        if self.mag_enabled and self._k % self.cfg.mag_every == 0:
+            self._read_mag()
         self._k += 1
         return ChipSample(
             accel=np.array([a[0] * ka, a[1] * ka, a[2] * ka]),

@@ -169,6 +169,10 @@ class Mpu9250:
         for reg, val in config_writes(self.cfg):
             self._write(reg, val)
             self._sleep(0.001)
+        self.verify()
+
+    def verify(self) -> None:
+        """Read back every configuration register (no writes): ProbeError on a mismatch."""
         for reg, val in config_writes(self.cfg):
             got = self._read(reg, 1, self.cfg.spi_hz_config)[0]
             if got != val:

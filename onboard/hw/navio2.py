@@ -20,12 +20,19 @@ Arming: `set_armed(bool)` is the onboard state machine's decision. With `arm_fol
 machine calls exactly those), so the gate's RC switch and kill latch still stand between the
 node and the motors. LED: blue starting, green disarmed, red armed, yellow running on the fallback
 IMU or low battery, magenta killed.
+
+Events for the node (`take_events()`: (MAV_SEVERITY, text) pairs, returned once): IMU failed /
+fallback / recovered, magnetometer disabled, RC kill, RC signal lost / regained, non-finite
+rotor thrusts rejected (once per run of consecutive rejections; `nonfinite_rejected` counts every
+one), watchdog trip. Each is also passed to `log`. `kill_seen` latches any kill for the end-of-run
+status (a disarm, and `close()`, clear the gate's kill latch but not `kill_seen`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -48,11 +55,25 @@ from geol1.onboard.hw.spi import SpiBus, SpidevBus
 from geol1.vehicle import Vehicle
 
 IMU_NAMES = ("mpu9250", "lsm9ds1")
+RATE_HZ = 1000.0  # the onboard node's tick (DT = 1 ms) is fixed
+
+# MAV_SEVERITY (common.xml) of the backend's events
+SEV_CRITICAL = 2
+SEV_ERROR = 3
+SEV_WARNING = 4
+SEV_NOTICE = 5
+SEV_INFO = 6
 
 
 @dataclass(frozen=True)
 class Navio2Config:
-    """The `[onboard.navio2]` table. Units: Hz, us, V; see the submodules for each part."""
+    """The `[onboard.navio2]` table. Units: Hz, us, V, s; see the submodules for each part.
+
+    bad_frame_limit: bad IMU frames in a row that fail a chip (fewer are dropped one by one);
+    imu_retry_every: reads between re-probes of a failed IMU (1000 = 1 s; every read while no IMU
+    is healthy); rate_hz: must be 1000 (the node's DT is 1 ms); watchdog_s: a watchdog process
+    writes the disarmed pulse to every motor when this process dies, or stops calling the backend
+    for this long while a motor is above its disarmed pulse (0 = no watchdog)."""
 
     sysfs_root: str = "/"
     imus: tuple[str, ...] = ("mpu9250", "lsm9ds1")  # order of preference
@@ -64,6 +85,8 @@ class Navio2Config:
     use_mag: bool = True
     calib_samples: int = 500
     stuck_limit: int = 50
+    bad_frame_limit: int = 5
+    imu_retry_every: int = 1000
     motors: mot.MotorConfig = field(default_factory=mot.MotorConfig)
     gate: mot.GateConfig = field(default_factory=mot.GateConfig)
     arm_follows_node: bool = True
@@ -78,11 +101,17 @@ class Navio2Config:
     spin_us: float = 150.0  # busy-wait this long before each deadline (0: sleep only)
     rt: RtConfig = field(default_factory=RtConfig)
     check_rcio: bool = True
+    watchdog_s: float = 0.1
 
     def __post_init__(self) -> None:
         require(len(self.imus) >= 1 and all(n in IMU_NAMES for n in self.imus), "imus",
                 f"must list IMUs from {IMU_NAMES}, got {self.imus}")
-        require(self.rate_hz > 0 and math.isfinite(self.rate_hz), "rate_hz", "must be > 0")
+        require(self.rate_hz == RATE_HZ, "rate_hz",
+                f"must be {RATE_HZ:g} (the onboard node's tick is fixed at 1 ms), got {self.rate_hz}")
+        require(self.bad_frame_limit >= 1, "bad_frame_limit", "must be >= 1")
+        require(self.imu_retry_every >= 1, "imu_retry_every", "must be >= 1 read")
+        require(self.watchdog_s == 0 or (math.isfinite(self.watchdog_s) and 0.02 <= self.watchdog_s <= 10),
+                "watchdog_s", f"must be 0 (off) or in [0.02, 10] s, got {self.watchdog_s}")
         require(0 <= self.rc_arm_channel < 16, "rc_arm_channel", "must be in 0..15")
         require(self.rc_every >= 1 and self.adc_every >= 1, "rc_every", "rates must be >= 1 tick")
         require(self.battery_multiplier > 0, "battery_multiplier", "must be > 0")
@@ -135,7 +164,17 @@ class Navio2Backend:
         self.last_pulses = cfg.motors.disarmed_us
         self._closed = False
         self._events_logged = 0
+        self._recoveries_logged = 0
         self._pwm_writes_closed = 0
+        self._events: deque[tuple[int, str]] = deque(maxlen=256)
+        self._nonfinite_streak = False
+        self._rc_ok: bool | None = None  # RC signal present at the last poll (None: not polled)
+        self.rc_lost = 0
+        self.kill_seen = False
+        self.kill_reason = ""
+        self.armed_at_close: bool | None = None
+        self._mag_reported = False
+        self.watchdog = None
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -147,15 +186,63 @@ class Navio2Backend:
                 chip = Mpu9250(self._open_spi(c.mpu9250.device, c.mpu9250.spi_hz_read), c.mpu9250,
                                sleep=self._sleep)
                 devs.append(ImuDevice(chip, ImuConfig(c.mpu9250_axes, c.calib_samples,
-                                                      stuck_limit=c.stuck_limit)))
+                                                      stuck_limit=c.stuck_limit,
+                                                      bad_frame_limit=c.bad_frame_limit),
+                                      clock=self._clock, sleep=self._sleep))
             else:
                 bus_m = self._open_spi(c.lsm9ds1.device_m, c.lsm9ds1.spi_hz) if c.use_mag else None
                 chip = Lsm9ds1(self._open_spi(c.lsm9ds1.device_ag, c.lsm9ds1.spi_hz), bus_m,
                                c.lsm9ds1, sleep=self._sleep)
                 devs.append(ImuDevice(chip, ImuConfig(c.lsm9ds1_axes, c.calib_samples,
-                                                      stuck_limit=c.stuck_limit),
-                                      mag_axes=c.lsm9ds1_mag_axes))
-        return RedundantImu(devs)
+                                                      stuck_limit=c.stuck_limit,
+                                                      bad_frame_limit=c.bad_frame_limit),
+                                      mag_axes=c.lsm9ds1_mag_axes, clock=self._clock,
+                                      sleep=self._sleep))
+        return RedundantImu(devs, retry_every=c.imu_retry_every)
+
+    # --- events -------------------------------------------------------------------------
+
+    def _event(self, severity: int, text: str) -> None:
+        self._events.append((severity, text))
+        self.log(f"navio2: {text}")
+
+    def take_events(self) -> list[tuple[int, str]]:
+        """The events since the last call, oldest first, as (MAV_SEVERITY, text); clears them.
+        At most the last 256 are kept between calls."""
+        out = list(self._events)
+        self._events.clear()
+        return out
+
+    def _latch_kill(self, why: str) -> None:
+        self.kill_seen = True
+        self.kill_reason = self.kill_reason or why
+
+    def _lsm_mag_error(self) -> bool:
+        return any(getattr(d.chip, "mag_error", "") for d in self.imu.devices) if self.imu else False
+
+    def _check_imu_events(self) -> None:
+        imu = self.imu
+        assert imu is not None
+        while self._events_logged < len(imu.events):
+            e = imu.events[self._events_logged]
+            self._events_logged += 1
+            if e.to:
+                self._event(SEV_WARNING, f"IMU {e.frm} failed ({e.reason}); now on {e.to}")
+            else:
+                self._event(SEV_CRITICAL, f"IMU {e.frm} failed ({e.reason}); no IMU left")
+            self._update_led()
+        while self._recoveries_logged < len(imu.recoveries):
+            r = imu.recoveries[self._recoveries_logged]
+            self._recoveries_logged += 1
+            self._event(SEV_NOTICE, f"IMU {r.name} recovered" + ("; now on it" if r.active
+                                                                 else "; available as fallback"))
+            self._update_led()
+        if not self._mag_reported:
+            for d in imu.devices:
+                err = getattr(d.chip, "mag_error", "")
+                if err:
+                    self._mag_reported = True
+                    self._event(SEV_WARNING, f"{err} (accel/gyro unaffected)")
 
     def start(self) -> None:
         """RT knobs, RCIO check, PWM at the disarmed pulse, RC/ADC/LED, then the IMUs."""
@@ -177,8 +264,9 @@ class Navio2Backend:
         self.imu = self._make_imus()
         self.imu.start()
         for name, err in self.imu.start_errors.items():
-            self.log(f"navio2: IMU {name} did not start: {err}")
+            self._event(SEV_WARNING, f"IMU {name} did not start: {err}")
         self.log(f"navio2: active IMU {self.imu.active_name}")
+        self._check_imu_events()
         self._update_led()
 
     # --- Backend ------------------------------------------------------------------------
@@ -212,11 +300,10 @@ class Navio2Backend:
         assert self.imu is not None, "start() first"
         s = self.imu.read()
         self.tick += 1
-        while self._events_logged < len(self.imu.events):
-            e = self.imu.events[self._events_logged]
-            self._events_logged += 1
-            self.log(f"navio2: IMU {e.frm} failed ({e.reason}); now on {e.to or 'no IMU'}")
-            self._update_led()
+        imu = self.imu
+        if (self._events_logged < len(imu.events) or self._recoveries_logged < len(imu.recoveries)
+                or (not self._mag_reported and self._lsm_mag_error())):
+            self._check_imu_events()
         if s is None:
             self.imu_failures += 1
             self._update_led()
@@ -234,6 +321,7 @@ class Navio2Backend:
     def kill(self) -> None:
         """Latch a kill (cleared by a disarm); motors to the disarmed pulse at once."""
         self.gate = mot.gate_kill(self.gate)
+        self._latch_kill("kill()")
         self._output(None)
 
     @property
@@ -250,10 +338,13 @@ class Navio2Backend:
         T = tuple(float(t) for t in T)
         if not all(math.isfinite(t) for t in T):
             self.nonfinite_rejected += 1
-            if self.nonfinite_rejected == 1:
-                self.log(f"navio2: non-finite rotor thrusts {T} rejected: motors to disarmed pulse")
+            if not self._nonfinite_streak:
+                self._nonfinite_streak = True
+                self._event(SEV_ERROR, f"non-finite rotor thrusts {T} rejected: motors to the "
+                                       f"disarmed pulse ({self.nonfinite_rejected} rejected so far)")
             self._output(None, tick)
             return
+        self._nonfinite_streak = False
         self._output(T, tick)
 
     def motors_safe(self, tick: int = -1) -> None:
@@ -290,9 +381,18 @@ class Navio2Backend:
         c = self.cfg
         if self.rc is not None and (force or self.tick % c.rc_every == 0):
             was = self.gate.killed
-            self.gate = mot.gate_rc(self.gate, self.rc.read(c.rc_arm_channel), c.gate)
+            us = self.rc.read(c.rc_arm_channel)
+            if us is None and self._rc_ok is not False:
+                self.rc_lost += 1
+                self._event(SEV_WARNING, f"RC signal lost (rcin ch{c.rc_arm_channel})")
+            elif us is not None and self._rc_ok is False:
+                self._event(SEV_INFO, f"RC signal regained (rcin ch{c.rc_arm_channel})")
+            self._rc_ok = us is not None
+            self.gate = mot.gate_rc(self.gate, us, c.gate)
             if self.gate.killed and not was:
-                self.log("navio2: RC kill (arm switch to DISARM or RC lost while armed)")
+                why = "arm switch to DISARM" if us is not None else "RC signal lost"
+                self._latch_kill(f"RC kill ({why} while armed)")
+                self._event(SEV_CRITICAL, f"RC kill ({why} while armed): motors to the disarmed pulse")
                 self._output(None)
             self._update_led()
         if self.adc is not None and (force or self.tick % c.adc_every == 0):
@@ -303,7 +403,7 @@ class Navio2Backend:
     def _update_led(self) -> None:
         if self.led is None:
             return
-        degraded = (self.imu is not None and self.imu.events) or (
+        degraded = (self.imu is not None and self.imu.active != self.imu.preferred) or (
             self.cfg.battery_low_V > 0 and math.isfinite(self.battery_V)
             and self.battery_V < self.cfg.battery_low_V)
         if self.gate.killed:
@@ -325,6 +425,7 @@ class Navio2Backend:
         if self._closed:
             return
         self._closed = True
+        self.armed_at_close = self.armed
         self.gate = mot.gate_software(self.gate, False)
         errs = []
         if self.pwm is not None:
@@ -352,13 +453,21 @@ class Navio2Backend:
         return {
             "imu_active": imu.active_name if imu else "",
             "imu_fallbacks": len(imu.events) if imu else 0,
+            "imu_recoveries": len(imu.recoveries) if imu else 0,
             "imu_failures": self.imu_failures,
+            "imu_bad_frames": sum(d.health.bad_frames + d.health.errors for d in imu.devices) if imu else 0,
+            "mag_error": next((getattr(d.chip, "mag_error", "") for d in imu.devices
+                               if getattr(d.chip, "mag_error", "")), "") if imu else "",
             "imu_start_errors": dict(imu.start_errors) if imu else {},
             "spi_transfers_driver": imu.transfers() if imu else 0,
             "pwm_writes": self.pwm.writes if self.pwm is not None else self._pwm_writes_closed,
             "nonfinite_rejected": self.nonfinite_rejected,
             "armed": self.armed,
             "killed": self.killed,
+            "kill_seen": self.kill_seen,  # any kill during the run (not cleared by a disarm or close)
+            "kill_reason": self.kill_reason,
+            "armed_at_close": self.armed_at_close,
+            "rc_lost": self.rc_lost,
             "temperature_degC": self.temperature,
             "battery_V": self.battery_V,
             "rt": [r.__dict__ for r in self.rt_results],

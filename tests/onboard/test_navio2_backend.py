@@ -127,8 +127,10 @@ def test_imu_fallback_in_flight_and_at_start(tmp_path):
     fake, sim, b, logs = _backend(tmp_path / "a")
     b.start()
     fake.mpu.fail = "deadff"
-    s = b.read_imu(0.01)
-    assert s is not None and b.status()["imu_active"] == "lsm9ds1"
+    for _ in range(b.cfg.bad_frame_limit):
+        s = b.read_imu(0.01)
+        assert s is not None  # dropped MPU9250 frames: the LSM9DS1's sample for that tick
+    assert b.status()["imu_active"] == "lsm9ds1"
     np.testing.assert_allclose(s.accel, [0, 0, -G0], atol=0.15)
     assert any("mpu9250 failed" in m for m in logs)
     assert fake.sysfs.led() == (True, True, False)  # yellow: degraded

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from geol1.onboard.hw import lsm9ds1 as lsm
@@ -112,9 +112,44 @@ def test_probe_fails_on_a_dead_chip(fail):
     with pytest.raises(ProbeError, match="WHO_AM_I"):
         d.probe()
     fa, fm, d2 = _lsm()
-    fm.fail = fail
-    with pytest.raises(ProbeError, match="magnetometer"):
+    fa.fail = fail
+    with pytest.raises(ProbeError, match="accel/gyro.*WHO_AM_I"):
         d2.probe()
+
+
+@pytest.mark.parametrize("fail", ["dead0", "deadff"])
+def test_dead_magnetometer_disables_only_the_magnetometer(fail):
+    """At start-up: the LSM9DS1 still probes, configures and reads as an accel/gyro IMU."""
+    rng = np.random.default_rng(11)
+    fa, fm, chip = _lsm()
+    fm.fail = fail
+    _noisy_feed(fa, rng)
+    dev = ImuDevice(chip, ImuConfig(LSM9DS1_AXES, calib_samples=50), mag_axes=LSM9DS1_MAG_AXES)
+    dev.start()
+    assert dev.started and "magnetometer" in chip.mag_error and "WHO_AM_I" in chip.mag_error
+    n = fm.transfers
+    s = [dev.read() for _ in range(30)]
+    assert all(x is not None and x.mag is None for x in s) and fm.transfers == n  # no more mag reads
+    np.testing.assert_allclose(np.mean([x.accel for x in s], axis=0), [0, 0, -G0], atol=0.1)
+
+
+def test_magnetometer_failing_in_flight_is_dropped_then_disabled():
+    cfg = lsm.Lsm9ds1Config(mag_every=1, mag_bad_limit=3)
+    fa, fm, chip = _lsm(cfg)
+    chip.probe()
+    chip.configure()
+    fa.set_physical(np.array([0.0, 0.0, -G0]), np.zeros(3), 25.0)
+    fm.set_field(np.array([2e-5, 0.0, 4e-5]))
+    assert chip.read().mag is not None
+    fm.fail = "deadff"
+    assert chip.read().mag is None and chip.mag_enabled  # one bad frame: dropped
+    fm.fail = ""
+    assert chip.read().mag is not None and chip.mag_enabled  # the run is reset
+    fm.close()  # OSError from now on
+    out = [chip.read() for _ in range(5)]
+    assert all(o.mag is None for o in out) and not chip.mag_enabled
+    assert "3 bad frames" in chip.mag_error and "SPI error" in chip.mag_error
+    assert chip.mag_bad_frames == 4
 
 
 def test_config_readback_mismatch_is_a_probe_error():
@@ -194,6 +229,8 @@ def test_lsm9ds1_body_values_round_trip(a, w, B, gyro_fs, accel_fs, mag_fs):
     acc = a * 0.9 * accel_fs * G0
     gyr = w * 0.9 * math.radians(gyro_fs)
     field_T = B * 0.9 * mag_fs * 1e-4
+    # an all-zero magnetometer frame reads as a dead chip (MISO held low), never as a field
+    assume(np.any(np.abs(field_T) >= lsm.mag_scale(cfg)))
     fa.set_physical(acc, gyr, 30.0)
     fm.set_field(field_T)
     s = dev.read()
@@ -291,10 +328,92 @@ def test_imu_failing_in_flight_falls_back(fail):
     fm_.fail = fail
     sources = [imu.read().source for _ in range(30)]
     assert sources[-1] == "lsm9ds1"
-    assert sources.count("mpu9250") <= 20  # stuck is detected within stuck_limit frames
+    # a dropped frame is replaced by the other IMU's sample; stuck is detected within stuck_limit
+    assert sources.count("mpu9250") <= (20 if fail == "stuck" else 0)
     assert imu.events[0].frm == "mpu9250" and imu.events[0].to == "lsm9ds1"
+    assert imu.active_name == "lsm9ds1"
     fa.fail = "dead0"
-    assert imu.read() is None and imu.active < 0
+    assert [imu.read() for _ in range(5)] == [None] * 5 and imu.active < 0  # 5 bad in a row
+
+
+def test_isolated_glitches_on_both_chips_lose_no_sample_and_no_chip():
+    """One all-0xFF frame on each chip (one EMI hit each): counted and dropped, nothing fails."""
+    rng = np.random.default_rng(12)
+    fm_, fa, imu = _pair(rng)
+    imu.start()
+    srcs = []
+    for k in range(40):
+        fm_.fail = "deadff" if k == 10 else ""
+        fa.fail = "dead0" if k == 20 else ""
+        s = imu.read()
+        srcs.append(s.source if s is not None else None)
+    assert None not in srcs and srcs[10] == "lsm9ds1" and srcs.count("lsm9ds1") == 1
+    assert imu.events == [] and imu.active_name == "mpu9250"
+    assert all(d.health.ok for d in imu.devices)
+    assert imu.devices[0].health.bad_frames == 1
+
+
+@pytest.mark.parametrize("limit", [1, 3, 5])
+def test_a_chip_fails_on_exactly_bad_frame_limit_bad_frames_in_a_row(limit):
+    rng = np.random.default_rng(13)
+    f, chip = _mpu()
+    _noisy_feed(f, rng)
+    dev = ImuDevice(chip, ImuConfig(MPU9250_AXES, calib_samples=20, bad_frame_limit=limit))
+    dev.start()
+    for n in range(1, limit + 1):
+        f.fail = "deadff"
+        assert dev.read() is None
+        assert dev.health.ok == (n < limit) and dev.health.bad_run == n
+    f.fail = ""
+    assert dev.read() is None and not dev.health.ok  # failed stays failed without a re-probe
+
+
+def test_failed_imu_is_reprobed_and_recovers_as_a_fallback():
+    rng = np.random.default_rng(14)
+    fm_, fa, imu = _pair(rng)
+    imu.retry_every = 50
+    imu.start()
+    fm_.fail = "deadff"
+    for _ in range(5):
+        imu.read()
+    assert imu.active_name == "lsm9ds1" and not imu.devices[0].health.ok
+    fm_.fail = ""  # the chip answers again
+    for _ in range(60):
+        assert imu.read().source == "lsm9ds1"  # no switch back while the fallback is healthy
+    assert imu.devices[0].health.ok and imu.devices[0].health.recoveries == 1
+    assert [(r.name, r.active) for r in imu.recoveries] == [("mpu9250", False)]
+    fa.fail = "dead0"  # now the fallback dies: the recovered MPU9250 takes over at once
+    srcs = [imu.read().source for _ in range(10)]
+    assert set(srcs) == {"mpu9250"} and imu.active_name == "mpu9250"
+
+
+def test_no_imu_left_is_reprobed_every_read_and_the_first_good_one_flies():
+    rng = np.random.default_rng(15)
+    fm_, fa, imu = _pair(rng)
+    imu.start()
+    fm_.fail = fa.fail = "deadff"
+    assert all(imu.read() is None for _ in range(12)) and imu.active < 0
+    fa.fail = ""
+    s = [imu.read() for _ in range(3)]
+    assert s[-1] is not None and s[-1].source == "lsm9ds1" and imu.active_name == "lsm9ds1"
+    assert imu.recoveries[-1].active
+
+
+def test_a_chip_whose_registers_were_reset_stays_failed():
+    """A brown-out reset loses the configuration: the read-back refuses it (no rewrite in flight)."""
+    rng = np.random.default_rng(16)
+    fm_, fa, imu = _pair(rng)
+    imu.retry_every = 10
+    imu.start()
+    fm_.fail = "deadff"
+    for _ in range(5):
+        imu.read()
+    fm_.fail = ""
+    fm_._reset()
+    for _ in range(30):
+        imu.read()
+    d = imu.devices[0]
+    assert not d.health.ok and "re-probe failed" in d.health.reason and imu.recoveries == []
 
 
 def test_no_imu_at_all_is_a_clear_error():
@@ -310,8 +429,8 @@ def test_spi_error_at_run_time_is_a_failure_not_a_crash():
     fm_, fa, imu = _pair(rng)
     imu.start()
     fm_.close()  # the fake raises OSError from now on
-    assert imu.read().source == "lsm9ds1"
-    assert "SPI error" in imu.events[0].reason
+    assert [imu.read().source for _ in range(5)] == ["lsm9ds1"] * 5
+    assert "SPI error" in imu.events[0].reason and imu.devices[0].health.errors == 5
 
 
 def test_short_reply_is_an_error():
@@ -359,5 +478,5 @@ def test_non_finite_reading_falls_back():
     assert imu.active_name == "nanchip"
     sources = [imu.read().source for _ in range(20)]
     assert sources[:10] == ["nanchip"] * 10 and sources[-1] == "lsm9ds1"
-    assert imu.events[0].reason == "non-finite reading"
+    assert "non-finite reading" in imu.events[0].reason
     assert all(np.all(np.isfinite(imu.read().accel)) for _ in range(5))
