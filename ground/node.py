@@ -120,6 +120,11 @@ class GroundNode:
         self.seq = 0
         self.n_end = int(round(duration / DT))
         self.mocap_sub = self.node.subscribe("ATT_POS_MOCAP", "plant", latest=not lockstep)
+        # a real vehicle's onboard runs on its own clock: its TIMESYNC requests are answered with
+        # this process's time (the mocap stream's), so it can read our stamps (protocols.timesync)
+        self.ts_sub = self.node.subscribe("TIMESYNC", "onboard", latest=False, bound=HB_BOUND)
+        self.timesync_replies = 0
+        self._t_now_mono: float | None = None  # time.monotonic() when t_now was last set
         self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False, bound=HB_BOUND)
         self.links: list[Any] = []
         self.rx_subs = []
@@ -152,7 +157,7 @@ class GroundNode:
         self.exec_s: list[float] = []
         self.keys = {n: bus.key(n) for n in ("COMMAND_LONG", "ATT_POS_MOCAP", "GEOL1_THRUST_SETPOINT",
                                               "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED",
-                                              "STATUSTEXT", "HEARTBEAT")}
+                                              "STATUSTEXT", "HEARTBEAT", "TIMESYNC")}
         bus.watch_alive(f"geol1/{bus.vehicle}/onboard/alive", self._on_alive)
 
     def _sim_clock(self) -> float:
@@ -239,7 +244,20 @@ class GroundNode:
                 2, b"ground: onboard silent (no heartbeat)", 0, 0), self.t_now)
 
     # --- the loop ---
+    def _answer_timesync(self) -> None:
+        """TIMESYNC requests (tc1 = 0) answered at once with this process's time in ns: t_now, in
+        real time plus the wall time since t_now was set (the mocap stream's time *now*)."""
+        while (m := self.ts_sub.poll()) is not None:
+            if m.tc1 != 0:
+                continue  # a reply: not ours to answer
+            now = self.t_now
+            if not self.lockstep and self._t_now_mono is not None:
+                now += time.monotonic() - self._t_now_mono
+            self._pub_tel(self.M.MAVLink_timesync_message(int(round(now * 1e9)), int(m.ts1)), self.t_now)
+            self.timesync_replies += 1
+
     def pump(self) -> bool:
+        self._answer_timesync()
         m = self.mocap_sub.poll()
         if m is None:
             return False
@@ -247,6 +265,7 @@ class GroundNode:
         j = int(round(s.t_pub / DT))  # the plant's tick (its sim time rides as publish time)
         t0 = time.perf_counter()
         self.t_now = j * DT
+        self._t_now_mono = time.monotonic()
         us = int(m.time_usec)
         verdict = self.mocap_gate.admit(us)
         if verdict == RESYNC:  # the frames ran behind a future-stamped one: follow them, filter anew
@@ -323,7 +342,7 @@ class GroundNode:
         return {"events": self.events, "onboard_statustext": self.onboard_msgs,
                 "setpoints": self.sp_seq, "link_dropped_onboard_to_ground": self.link_dropped(),
                 "mocap_stale": self.mocap_gate.n_stale, "mocap_resyncs": self.mocap_gate.n_resync,
-                "mocap_rx": self.mocap_sub.stats.as_dict(),
+                "mocap_rx": self.mocap_sub.stats.as_dict(), "timesync_replies": self.timesync_replies,
                 "exec_p50_us": float(np.percentile(e, 50)) if e.size else 0.0,
                 "exec_p99_us": float(np.percentile(e, 99)) if e.size else 0.0}
 

@@ -41,6 +41,7 @@ import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
 from geol1.protocols.keys import HB_BOUND, PEER_BITS
 from geol1.protocols.statustext import chunks
+from geol1.protocols.timesync import TimeSync
 
 from geol1.config import ConfigError, from_dict, positive, require
 from geol1.desired import R_d_from_thrust_fast
@@ -654,6 +655,7 @@ class SilBackend:
         self.t = 0.0
         self.sim_time = lockstep
         self.wall_clock = False  # its time is the plant's (sim) time, even in real-time runs
+        self.shared_clock = True  # ... which the ground's stamps (mocap time) are in too: no TIMESYNC
 
     def clock(self) -> float:
         return self.t
@@ -776,6 +778,13 @@ class OnboardNode:
         self.n_stale = 0
         self.stats = LoopStats()
         self.done = False
+        # the ground's clock (TIMESYNC, protocols.timesync) when the backend has its own clock (a
+        # real vehicle); decided at the first tick, the backend being swappable until then
+        self.sync: TimeSync | None = None
+        self._sync_decided = False
+        self._sync_said = False
+        self.mocap_unsynced = 0  # mocap frames not used: no clock offset to the ground yet
+        self.ts_sub = self.node.subscribe("TIMESYNC", "ground", latest=False, bound=HB_BOUND)
         if not lockstep:
             bus.watch_alive(f"geol1/{bus.vehicle}/ground/alive", self._on_alive)
 
@@ -903,13 +912,44 @@ class OnboardNode:
                 if e.severity is not None:
                     self.statustext(e.severity, e.text(), None)
 
+    def _timesync(self, k: int, t: float) -> None:
+        """A real vehicle: the onboard's time is its own, the ground stamps in the mocap stream's.
+        TIMESYNC requests at 10 Hz, replies into `self.sync` (protocols.timesync); said once when
+        first synchronised, warned once when 3 s pass without."""
+        sync = self.sync
+        while (m := self.ts_sub.poll()) is not None:
+            if m.tc1 != 0:
+                sync.reply(int(m.tc1), int(m.ts1), t)
+        if k % 100 == 0:
+            self.publish(self._M.MAVLink_timesync_message(0, sync.request(t)), t)
+        if sync.synced and self._sync_said is not True:
+            self._sync_said = True
+            self.statustext(6, f"onboard: clock synchronised with the ground (offset {sync.offset:.6f} s, "
+                               f"round trip {sync.rtt * 1e3:.1f} ms)", t)
+        elif not sync.synced and self._sync_said is False and self.ticks >= 3000:
+            self._sync_said = None
+            self.statustext(4, "onboard: no TIMESYNC reply from the ground in 3 s: its mocap is not used and "
+                               "setpoints are taken as fresh (no extrapolation) until one arrives", t)
+
     def _tick(self, imu: ImuSample, k: int, t: float, truth) -> None:
         core = self.core
         new_sp = False
+        if not self._sync_decided:
+            self._sync_decided = True
+            if not getattr(self.backend, "shared_clock", False):
+                self.sync = TimeSync()
+        sync = self.sync
+        if sync is not None:
+            self._timesync(k, t)
         while (m := self.mocap_sub.poll()) is not None:  # (poll, not drain: no list per tick)
-            core.on_mocap(m.time_usec * 1e-6, m.q)
+            t_m = m.time_usec * 1e-6 if sync is None else sync.to_local(m.time_usec * 1e-6)
+            if t_m is None:
+                self.mocap_unsynced += 1
+            else:
+                core.on_mocap(t_m, m.q)
         while (m := self.sp_sub.poll()) is not None:
-            sp = Setpoint.make(m.time_usec * 1e-6, m.F, m.psi, m.Omega_d, m.dOmega_d)
+            t_sp = m.time_usec * 1e-6 if sync is None else sync.to_local(m.time_usec * 1e-6)
+            sp = Setpoint.make(t if t_sp is None else t_sp, m.F, m.psi, m.Omega_d, m.dOmega_d)
             new_sp = core.on_setpoint(sp) or new_sp
         cmds = []
         for sub in (self.cmd_sub, self.gcs_cmd_sub):
@@ -980,6 +1020,7 @@ class OnboardNode:
             "setpoint_rx": _rx(self, "sp_sub"), "mocap_rx": _rx(self, "mocap_sub"),
             "gcs_command_rx": _rx(self, "gcs_cmd_sub"),
             "ground_held_ticks": self.ground_held_ticks,
+            **({} if self.sync is None else {"timesync": self.sync.summary(), "mocap_unsynced": self.mocap_unsynced}),
             **self.stats.summary(),
         }
 
