@@ -12,7 +12,8 @@ Step 2 (after the typed confirmation "props off" and with the RC arm switch in A
 rotor 1, 2, 3, 4 in turn at the armed idle thrust for `spin_s` seconds each: check the position
 (geol1.vehicle: 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW, seen from
 above) and the direction (a strip of tape on the bell). Motors return to the disarmed pulse
-between rotors and at the end, whatever happens (Ctrl-C included).
+between rotors and at the end, whatever happens (Ctrl-C included); a kill (RC switch to DISARM
+while a rotor spins, or RC lost) stops the whole motor test.
 """
 
 from __future__ import annotations
@@ -61,11 +62,16 @@ def motor_test(backend, spin_s: float, out: Callable[[str], None],
             pulses = None
             for _ in range(int(round(spin_s * backend.cfg.rate_hz))):
                 backend.read_imu(0.01)  # keeps the 1 kHz pace and polls the RC switch
+                if backend.killed:
+                    break
                 backend.spin_one(i, T_idle)
                 pulses = backend.last_pulses
-            if not backend.armed:
-                out("bench: not armed: put the RC arm switch in ARM (a kill latches until restart)")
             seen.append(tuple(pulses) if pulses is not None else ())
+            if backend.killed:  # checked before motors_safe(), whose disarm clears the latch
+                out("bench: kill (RC switch to DISARM or RC lost): motor test stopped")
+                break
+            if not backend.armed:
+                out("bench: not armed: put the RC arm switch in ARM")
             backend.motors_safe()
     finally:
         backend.motors_safe()

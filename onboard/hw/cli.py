@@ -84,15 +84,18 @@ def run(args: argparse.Namespace) -> int:
     if args.bench:
         from geol1.onboard.hw.bench import run_bench
 
+        res: dict = {}
         try:
             res = run_bench(backend, seconds=args.bench_seconds)
         except KeyboardInterrupt:
             res = {"interrupted": True}
         finally:
-            backend.close()
-        if args.out:
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-            (Path(args.out) / "bench.json").write_text(json.dumps(res, indent=1, default=str))
+            try:
+                backend.close()
+            finally:  # the bench record is written even when the disarm write failed
+                if args.out:
+                    Path(args.out).mkdir(parents=True, exist_ok=True)
+                    (Path(args.out) / "bench.json").write_text(json.dumps(res, indent=1, default=str))
         return 0
     _, links = link_factory(args.link, sc, args.seed)
     duration = 1e9 if args.duration is None or not math.isfinite(args.duration) else args.duration
@@ -102,10 +105,35 @@ def run(args: argparse.Namespace) -> int:
     try:
         return run_loop(node, duration, stop)
     finally:
-        backend.close()  # motors to the disarmed pulse first
+        _shutdown(backend, node, bus, rec, out)
+
+
+def _shutdown(backend, node, bus, rec, out) -> None:
+    """Motors to the disarmed pulse first, then the summary, bus and log: every step runs even
+    when an earlier one raises (a failed PWM write must not lose the log); the first error is
+    re-raised at the end (the backend's is reported first, on stdout too)."""
+    import json
+
+    errs: list[BaseException] = []
+    try:
+        backend.close()
+    except BaseException as exc:  # noqa: BLE001 - re-raised below, after the other steps
+        print(f"navio2: shutdown: motors' disarm write failed: {exc}")
+        errs.append(exc)
+    try:
         summ = {**node.summary(), "navio2": backend.status()}
-        bus.close()
-        if rec is not None:
-            rec.close()
+        if errs:
+            summ["shutdown_error"] = str(errs[0])
         if out is not None:
             (out / "onboard.json").write_text(json.dumps(summ, indent=1, default=str))
+    except BaseException as exc:  # noqa: BLE001
+        errs.append(exc)
+    for part in (bus, rec):
+        if part is None:
+            continue
+        try:
+            part.close()
+        except BaseException as exc:  # noqa: BLE001
+            errs.append(exc)
+    if errs:
+        raise errs[0]

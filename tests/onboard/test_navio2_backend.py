@@ -296,3 +296,140 @@ def test_real_time_pacing_hits_deadlines_and_warns_on_misses(tmp_path):
     assert st["loop_ticks"] == 199 and 0 < st["loop_deadline_miss_ratio"] < 0.02
     assert any("missed its" in m for m in logs)
     b.close()
+
+
+def test_rate_hz_other_than_1000_is_refused_naming_the_field():
+    for bad in (500.0, 2000.0, 999.9):
+        with pytest.raises(ConfigError, match=r"onboard.navio2.rate_hz: must be 1000"):
+            backend_from_dict({"rate_hz": bad}, V)
+    assert Navio2Config(rate_hz=1000).rate_hz == 1000.0
+    with pytest.raises(ConfigError, match="onboard.navio2.bad_frame_limit"):
+        backend_from_dict({"bad_frame_limit": 0}, V)
+    with pytest.raises(ConfigError, match="onboard.navio2.imu_retry_every"):
+        backend_from_dict({"imu_retry_every": 0}, V)
+    for bad in (-1.0, 0.01, 11.0, float("nan")):
+        with pytest.raises(ConfigError, match="onboard.navio2.watchdog_s"):
+            backend_from_dict({"watchdog_s": bad}, V)
+    with pytest.raises(ConfigError, match="onboard.navio2.lsm9ds1.mag_bad_limit"):
+        backend_from_dict({"lsm9ds1": {"mag_bad_limit": 0}}, V)
+
+
+def test_kill_seen_survives_close_and_is_in_the_status(tmp_path):
+    fake, sim, b, logs = _backend(tmp_path, watchdog_s=0)
+    b.start()
+    b.write_thrusts((3.0,) * 4)
+    assert b.armed and not b.status()["kill_seen"]
+    fake.sysfs.set_rc(4, 1000)  # pilot flips the switch to DISARM: kill
+    for _ in range(b.cfg.rc_every):
+        b.read_imu(0.01)
+    assert b.killed
+    b.close()  # disarms: the gate's latch clears ...
+    st = b.status()
+    assert not st["killed"] and not st["armed"]
+    assert st["kill_seen"] and "DISARM" in st["kill_reason"]  # ... the end-of-run record does not
+    assert st["armed_at_close"] is False  # the kill had already taken the motors
+
+
+def test_take_events_reports_each_event_once_with_a_severity(tmp_path):
+    fake, sim, b, logs = _backend(tmp_path, rc_every=1, watchdog_s=0)
+    fake.mag.fail = "deadff"
+    b.start()
+    ev = b.take_events()
+    assert [s for s, t in ev if "magnetometer" in t] == [4]  # WARNING: the mag only
+    assert b.take_events() == []  # cleared
+    b.write_thrusts((3.0,) * 4)
+    for k in range(3):
+        b.write_thrusts((3.0, float("nan"), 3.0, 3.0))
+    b.write_thrusts((3.0,) * 4)
+    b.write_thrusts((float("inf"),) * 4)
+    ev = b.take_events()
+    assert [s for s, t in ev] == [3, 3] and all("non-finite" in t for s, t in ev)  # once per streak
+    assert b.nonfinite_rejected == 4
+    fake.mpu.fail = "deadff"
+    for _ in range(b.cfg.bad_frame_limit):
+        b.read_imu(0.01)
+    ev = b.take_events()
+    assert len(ev) == 1 and ev[0][0] == 4 and "mpu9250 failed" in ev[0][1] and "lsm9ds1" in ev[0][1]
+    fake.sysfs.set_rc(4, 0)  # receiver off: RC lost while armed -> kill
+    b.read_imu(0.01)
+    ev = b.take_events()
+    assert (4, "RC signal lost (rcin ch4)") in ev
+    assert any(s == 2 and "RC kill" in t for s, t in ev)  # CRITICAL
+    fake.sysfs.set_rc(4, 1000)
+    b.read_imu(0.01)
+    assert b.take_events() == [(6, "RC signal regained (rcin ch4)")]
+    assert b.status()["rc_lost"] == 1
+    assert len(logs) >= 6  # every event also went to the log
+    b.close()
+
+
+def test_imu_recovers_in_the_backend_and_says_so(tmp_path):
+    fake, sim, b, logs = _backend(tmp_path, imu_retry_every=20, watchdog_s=0)
+    b.start()
+    fake.mpu.fail = fake.lsm.fail = "dead0"
+    out = [b.read_imu(0.01) for _ in range(12)]
+    assert out[-1] is None and b.imu.active < 0
+    assert any(s == 2 and "no IMU left" in t for s, t in b.take_events())
+    fake.lsm.fail = ""
+    s = b.read_imu(0.01)  # no IMU: every read re-probes
+    assert s is not None and b.status()["imu_active"] == "lsm9ds1"
+    assert b.take_events() == [(5, "IMU lsm9ds1 recovered; now on it")]
+    assert fake.sysfs.led() == (True, True, False)  # yellow: not on the preferred IMU
+    assert b.status()["imu_recoveries"] == 1
+    b.close()
+
+
+def test_shutdown_runs_every_step_when_the_disarm_write_fails(tmp_path, capsys):
+    """A PWM write error in close() still writes onboard.json and closes the bus and the log."""
+    from geol1.onboard.hw.cli import _shutdown
+
+    fake, sim, b, logs = _backend(tmp_path / "tree", watchdog_s=0)
+    b.start()
+    os.close(b.pwm._duty[1].fd)  # the channel's file descriptor goes bad under the driver
+    closed = []
+
+    class Part:
+        def __init__(self, name):
+            self.name = name
+
+        def close(self):
+            closed.append(self.name)
+
+        def summary(self):
+            return {"state": "IDLE"}
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(OSError, match="duty_cycle"):
+        _shutdown(b, Part("node"), Part("bus"), Part("rec"), out)
+    assert closed == ["bus", "rec"]
+    summ = json.loads((out / "onboard.json").read_text())
+    assert summ["state"] == "IDLE" and "duty_cycle" in summ["shutdown_error"]
+    assert "disarm write failed" in capsys.readouterr().out
+    p = _pulses(fake)
+    assert p[0] == p[2] == p[3] == 1000.0  # every other motor still got its disarmed pulse
+
+
+def test_a_kill_during_the_bench_stops_the_whole_motor_test(tmp_path):
+    from geol1.onboard.hw.bench import motor_test
+
+    fake, sim, b, logs = _backend(tmp_path, rc_every=1, watchdog_s=0)
+    b.start()
+    n = [0]
+    before = sim.before_read
+
+    def flip():
+        n[0] += 1
+        if n[0] == 70:  # rotor 2 spinning: the pilot flips the switch to DISARM
+            fake.sysfs.set_rc(4, 1000)
+        return before()
+
+    b._before_read = flip
+    lines = []
+    seen = motor_test(b, 0.05, lines.append, confirm=lambda p: "props off")
+    assert len(seen) == 2 and seen[1][1] > 1100  # rotor 2 did spin, rotors 3 and 4 never ran
+    assert any("motor test stopped" in m for m in lines)
+    assert not any("rotor 3" in m for m in lines)
+    assert _pulses(fake) == pytest.approx([1000.0] * 4)
+    assert b.status()["kill_seen"]
+    b.close()
