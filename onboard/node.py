@@ -783,6 +783,7 @@ class OnboardNode:
         self.sync: TimeSync | None = None
         self._sync_decided = False
         self._sync_said = False
+        self._hw_events: Any = None  # the backend's take_events() (onboard.hw), if it has one
         self.mocap_unsynced = 0  # mocap frames not used: no clock offset to the ground yet
         self.ts_sub = self.node.subscribe("TIMESYNC", "ground", latest=False, bound=HB_BOUND)
         if not lockstep:
@@ -934,10 +935,11 @@ class OnboardNode:
     def _tick(self, imu: ImuSample, k: int, t: float, truth) -> None:
         core = self.core
         new_sp = False
-        if not self._sync_decided:
+        if not self._sync_decided:  # (the backend is swappable until the first tick)
             self._sync_decided = True
             if not getattr(self.backend, "shared_clock", False):
                 self.sync = TimeSync()
+            self._hw_events = getattr(self.backend, "take_events", None)
         sync = self.sync
         if sync is not None:
             self._timesync(k, t)
@@ -952,6 +954,8 @@ class OnboardNode:
             sp = Setpoint.make(t if t_sp is None else t_sp, m.F, m.psi, m.Omega_d, m.dOmega_d)
             new_sp = core.on_setpoint(sp) or new_sp
         cmds = []
+        if self._hw_events is not None and self.backend.killed and core.sm.armed:
+            cmds.append(("kill", -1))  # the RC kill switch cut the motors: the state machine follows
         for sub in (self.cmd_sub, self.gcs_cmd_sub):
             first = sub.poll()
             if first is None:
@@ -969,8 +973,14 @@ class OnboardNode:
         else:
             self.backend.write_thrusts(out.T, k)
         for cmd_id, name in out.acks:
+            if cmd_id < 0:
+                continue  # the backend's own (RC kill): nobody to acknowledge
             ok = name is not None and not any(e.kind == "refused" for e in out.events)
             self._ack(cmd_id, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED, t)
+        if self._hw_events is not None:  # the hardware's own news (IMU fallback, RC kill, ...): logged, said
+            st = core.sm.state
+            for sev, text in self._hw_events():
+                out.events.append(sm.Event(t, "fault" if sev <= sm.SEV_ERROR else "hardware", st, st, text, sev))
         for e in out.events:
             self.events.append(e)
             if e.severity is not None:

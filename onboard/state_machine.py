@@ -59,6 +59,7 @@ COMMANDS = ("arm", "disarm", "kill", "land")
 
 # MAVLink MAV_SEVERITY values used in the STATUSTEXT of events
 SEV_CRITICAL = 2
+SEV_ERROR = 3
 SEV_WARNING = 4
 SEV_NOTICE = 5
 SEV_INFO = 6
