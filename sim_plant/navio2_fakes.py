@@ -252,10 +252,7 @@ class FakeSysfs:
 
     def __init__(self, root: str | Path, exported: Sequence[int] = (), alive: bool = True,
                  rc_us: dict[int, int] | None = None, adc_mV: dict[int, int] | None = None) -> None:
-        self.root = Path(root)
-        self.chip = self.root / "sys/class/pwm/pwmchip0"
-        self.rcio = self.root / "sys/kernel/rcio"
-        self.leds = self.root / "sys/class/leds"
+        self._paths(root)
         self.chip.mkdir(parents=True, exist_ok=True)
         _write(self.chip / "export", "")
         _write(self.chip / "npwm", f"{self.N_PWM}\n")
@@ -276,6 +273,23 @@ class FakeSysfs:
         self.pwm_reads = 0
         self._last_us: dict[int, float] = {}
         self._fds: dict[tuple[int, str], int] = {}
+
+    def _paths(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self.chip = self.root / "sys/class/pwm/pwmchip0"
+        self.rcio = self.root / "sys/kernel/rcio"
+        self.leds = self.root / "sys/class/leds"
+
+    @classmethod
+    def attach(cls, root: str | Path) -> "FakeSysfs":
+        """The tree another process built under `root`, opened without writing anything (to
+        watch its PWM outputs from outside, e.g. after that process was killed)."""
+        self = cls.__new__(cls)
+        self._paths(root)
+        self.pwm_reads = 0
+        self._last_us = {}
+        self._fds = {}
+        return self
 
     def _create(self, c: int) -> None:
         d = self.chip / f"pwm{c}"

@@ -139,6 +139,8 @@ def run_hil(scenario: str, root: Path, *, controller: str | None = None, link: s
         raw["controller"] = controller
     ocfg = onboard_cfg(raw)
     nav["sysfs_root"] = str(root)
+    # no motor watchdog by default: lockstep runs on sim time and may stall freely in wall time
+    nav.setdefault("watchdog_s", 0.0)
     ncfg = from_dict(Navio2Config, nav, "onboard.navio2")
     gcfg = ground_cfg(sc.section("ground"))
     prof, links = link_factory(link, sc, seed)

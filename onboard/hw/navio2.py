@@ -52,6 +52,7 @@ from geol1.onboard.hw.mpu9250 import Mpu9250, Mpu9250Config
 from geol1.onboard.hw.rcio import Adc, PwmOutputs, RcInput, RcioPaths, RgbLed, check_rcio
 from geol1.onboard.hw.rt import LoopStats, RtConfig, RtResult, apply_rt
 from geol1.onboard.hw.spi import SpiBus, SpidevBus
+from geol1.onboard.hw.watchdog import Watchdog
 from geol1.vehicle import Vehicle
 
 IMU_NAMES = ("mpu9250", "lsm9ds1")
@@ -174,7 +175,8 @@ class Navio2Backend:
         self.kill_reason = ""
         self.armed_at_close: bool | None = None
         self._mag_reported = False
-        self.watchdog = None
+        self.watchdog: Watchdog | None = None
+        self._watchdog_seen = False
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -217,6 +219,15 @@ class Navio2Backend:
         self.kill_seen = True
         self.kill_reason = self.kill_reason or why
 
+    def _watchdog_tripped(self) -> None:
+        self._watchdog_seen = True
+        self.gate = mot.gate_kill(self.gate)
+        self._latch_kill("watchdog")
+        self._event(SEV_CRITICAL, f"watchdog: no progress for > {self.cfg.watchdog_s:g} s while "
+                                  "armed: it disarmed the motors and exited (kill latched; no "
+                                  "watchdog for the rest of this run)")
+        self._output(None)
+
     def _lsm_mag_error(self) -> bool:
         return any(getattr(d.chip, "mag_error", "") for d in self.imu.devices) if self.imu else False
 
@@ -245,8 +256,18 @@ class Navio2Backend:
                     self._event(SEV_WARNING, f"{err} (accel/gyro unaffected)")
 
     def start(self) -> None:
-        """RT knobs, RCIO check, PWM at the disarmed pulse, RC/ADC/LED, then the IMUs."""
+        """Watchdog, RT knobs, RCIO check, PWM at the disarmed pulse, RC/ADC/LED, then the IMUs.
+
+        The watchdog starts first, so that it inherits neither SCHED_FIFO nor the CPU affinity:
+        a flight loop spinning at real-time priority cannot starve it."""
         c = self.cfg
+        if c.watchdog_s > 0:
+            chip = self.paths.p(self.paths.pwmchip)
+            self.watchdog = Watchdog(
+                [(str(chip / f"pwm{ch}" / "duty_cycle"), int(round(u * 1e3)))
+                 for ch, u in zip(c.motors.channels, c.motors.disarmed_us)], c.watchdog_s)
+            self.watchdog.start()
+            self.log(f"navio2: motor watchdog pid {self.watchdog.pid} ({c.watchdog_s:g} s)")
         self.rt_results = apply_rt(c.rt)
         for r in self.rt_results:
             self.log(f"navio2: {r.what}: {'ok' if r.ok else 'FAILED'}: {r.message}")
@@ -301,6 +322,11 @@ class Navio2Backend:
         s = self.imu.read()
         self.tick += 1
         imu = self.imu
+        wd = self.watchdog
+        if wd is not None:
+            wd.beat()
+            if wd.tripped and not self._watchdog_seen:
+                self._watchdog_tripped()
         if (self._events_logged < len(imu.events) or self._recoveries_logged < len(imu.recoveries)
                 or (not self._mag_reported and self._lsm_mag_error())):
             self._check_imu_events()
@@ -363,15 +389,22 @@ class Navio2Backend:
         if used:
             d = self.cfg.motors.disarmed_us
             pulses = tuple(p if j == i else d[j] for j, p in enumerate(pulses))
+        self._write_pulses(pulses)
+
+    def _write_pulses(self, pulses) -> None:
+        wd = self.watchdog
+        if wd is not None:
+            if wd.tripped and not self._watchdog_seen:
+                self._watchdog_tripped()  # recursion ends: the gate is killed, pulses disarmed
+                return
+            wd.set_armed(pulses != self.cfg.motors.disarmed_us)
         self.last_pulses = pulses
         if self.pwm is not None:
             self.pwm.write_us(pulses)
 
     def _output(self, T, tick: int = -1) -> None:
         pulses, _ = mot.pulses_for(self.gate, self.cfg.gate, self.motor_map, T)
-        self.last_pulses = pulses
-        if self.pwm is not None:
-            self.pwm.write_us(pulses)
+        self._write_pulses(pulses)
         if self._after_write is not None and tick >= 0:
             self._after_write(tick)
 
@@ -435,6 +468,8 @@ class Navio2Backend:
                 errs.append(exc)
             self._pwm_writes_closed = self.pwm.writes
         self.last_pulses = self.cfg.motors.disarmed_us
+        if self.watchdog is not None:  # after our own writes; if they failed it writes once more
+            self.watchdog.stop(disarm=bool(errs))
         if self.led is not None:
             try:
                 self.led.set("off")
@@ -468,6 +503,8 @@ class Navio2Backend:
             "kill_reason": self.kill_reason,
             "armed_at_close": self.armed_at_close,
             "rc_lost": self.rc_lost,
+            "watchdog_pid": self.watchdog.pid if self.watchdog is not None else -1,
+            "watchdog_tripped": self.watchdog.tripped if self.watchdog is not None else False,
             "temperature_degC": self.temperature,
             "battery_V": self.battery_V,
             "rt": [r.__dict__ for r in self.rt_results],

@@ -47,7 +47,7 @@ def _backend(tmp_path, rc_arm=2000, **cfg):
     fake = FakeNavio2.create(tmp_path, rc_us={4: rc_arm}, adc_mV={2: 1050})
     sim = Sim(fake)
     logs = []
-    d = {"sysfs_root": str(tmp_path), "calib_samples": 100} | cfg
+    d = {"sysfs_root": str(tmp_path), "calib_samples": 100, "watchdog_s": 0} | cfg  # test_navio2_watchdog
     b = backend_from_dict(d, V, open_spi=lambda path, hz: fake.spi(path), clock=sim.clock,
                           sleep=lambda s: None, before_read=sim.before_read, pace=False,
                           log=logs.append, pwm_poll=fake.sysfs.service)
@@ -276,7 +276,7 @@ def test_real_time_pacing_hits_deadlines_and_warns_on_misses(tmp_path):
         now[0] += s + 50e-6  # the kernel overshoots by 50 us
 
     logs = []
-    b = backend_from_dict({"sysfs_root": str(tmp_path), "calib_samples": 50}, V,
+    b = backend_from_dict({"sysfs_root": str(tmp_path), "calib_samples": 50, "watchdog_s": 0}, V,
                           open_spi=lambda path, hz: fake.spi(path), clock=clock, sleep=sleep,
                           pace=True, log=logs.append, pwm_poll=fake.sysfs.service)
     b.start()
