@@ -177,8 +177,15 @@ def run_hil(scenario: str, root: Path, *, controller: str | None = None, link: s
         messages.append(msg)
         log(msg)
 
+    pre = [0.0]  # pre-flight time (s): advanced by the backend's sleeps during start() only
+    starting = [True]
+
+    def pre_sleep(s: float) -> None:
+        if starting[0]:
+            pre[0] += max(float(s), 0.0)
+
     backend = Navio2Backend(ncfg, v, open_spi=lambda path, hz: fake.spi(path),
-                            clock=lambda: plant.k * DT, sleep=lambda s: None,
+                            clock=lambda: plant.k * DT + pre[0], sleep=pre_sleep,
                             before_read=plant.take_sample, after_write=plant.latch, pace=False,
                             log=blog, pwm_poll=fake.sysfs.service)
     onboard = OnboardNode(net.bus("quad0", "onboard"), ocfg, v, lockstep=True, link=links,
@@ -190,14 +197,21 @@ def run_hil(scenario: str, root: Path, *, controller: str | None = None, link: s
     if fail_imu is not None:
         plant.fail_at = ({"mpu9250": fake.mpu, "lsm9ds1": fake.lsm}[fail_imu[0]], fail_imu[1])
 
-    # pre-flight: held still at the initial pose; the chips' own sample clock feeds calibration
+    # pre-flight: held still at the initial pose; the chips sample at 1 kHz on the pre-flight
+    # clock (a read sooner than 1 ms after the last sample sees the same registers), so an unpaced
+    # calibration reads stuck frames here as it would on the board
     rng = np.random.default_rng(seed + 7919)
     imu_m = plant_sim.cfg.imu
     st = plant_sim.state
 
+    last = [-1.0]
+
     def held() -> None:
         from geol1.frames import e3
 
+        if pre[0] - last[0] < 0.5 * DT:
+            return
+        last[0] = pre[0]
         R = st.body.R
         gyro = imu_m.gyro.measure(np.zeros(3), st.imu.b_g + imu_m.gyro.bias, rng, DT)
         accel = imu_m.accel.measure(R.T @ (-imu_m.g * e3), st.imu.b_a + imu_m.accel.bias, rng, DT)
@@ -206,6 +220,7 @@ def run_hil(scenario: str, root: Path, *, controller: str | None = None, link: s
     for chip in (fake.mpu, fake.lsm):
         chip.on_sample = held
     backend.start()
+    starting[0], pre[0] = False, 0.0  # from here on the backend's clock is the plant's
     for chip in (fake.mpu, fake.lsm):
         chip.on_sample = None
     gyro_bias_true = np.asarray(st.imu.b_g + imu_m.gyro.bias).tolist()

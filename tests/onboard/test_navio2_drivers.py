@@ -480,3 +480,54 @@ def test_non_finite_reading_falls_back():
     assert sources[:10] == ["nanchip"] * 10 and sources[-1] == "lsm9ds1"
     assert "non-finite reading" in imu.events[0].reason
     assert all(np.all(np.isfinite(imu.read().accel)) for _ in range(5))
+
+
+def test_calibration_is_paced_at_the_chips_output_rate():
+    """A chip that makes a new sample every 1 ms (its own clock): N calibration reads are N
+    distinct samples spread over N ms, and the bias is their mean, not a dozen samples'."""
+    rng = np.random.default_rng(17)
+    f, chip = _mpu()
+    now = [0.0]
+    last = [-1.0]
+    made = []
+    bias = np.array([0.02, -0.01, 0.004])
+
+    def sample_clock():
+        if now[0] - last[0] >= 1e-3 - 1e-12:
+            last[0] = now[0]
+            made.append(now[0])
+            f.set_physical(np.array([0.0, 0.0, -G0]) + rng.normal(0, 0.05, 3),
+                           bias + rng.normal(0, 0.005, 3), 30.0)
+
+    f.on_sample = sample_clock
+
+    def sleep(s):
+        assert s > 0
+        now[0] += s + 30e-6  # the kernel's overshoot
+
+    n = 300
+    dev = ImuDevice(chip, ImuConfig(MPU9250_AXES, calib_samples=n), clock=lambda: now[0], sleep=sleep)
+    dev.start()
+    assert len(made) >= n  # every read saw a new chip sample (none stuck, none repeated)
+    span = made[-1] - made[-n]
+    assert (n - 1) * 1e-3 <= span <= (n - 1) * 1e-3 * 1.1  # paced at the output rate, not faster
+    np.testing.assert_allclose(dev.gyro_bias, bias, atol=1.5e-3)
+
+
+def test_unpaced_reads_of_a_1khz_chip_are_stuck_frames():
+    """The same chip read back to back (no time passes): the stuck check refuses it."""
+    rng = np.random.default_rng(18)
+    f, chip = _mpu()
+    n = [0]
+
+    def once():
+        if n[0] == 0:
+            f.set_physical(np.array([0.0, 0.0, -G0]), rng.normal(0, 0.005, 3), 30.0)
+        n[0] += 1
+
+    f.on_sample = once
+    dev = ImuDevice(chip, ImuConfig(MPU9250_AXES, calib_samples=100, stuck_limit=20),
+                    clock=lambda: 0.0, sleep=lambda s: None)
+    with pytest.raises(ProbeError, match="bad frames"):
+        dev.start()
+    assert "stuck" in dev.health.reason
