@@ -4,9 +4,10 @@ SIGSTOP) while a motor is above its disarmed pulse. A sysfs PWM channel holds it
 cycle: without this, a dead or frozen process leaves the last armed pulse on the ESCs.
 
 Parent side (`Watchdog`, owned by `Navio2Backend`): `start()` runs
-`python -m geol1.onboard.hw.watchdog` (a fresh interpreter: nothing of the parent's threads, Zenoh
-session or real-time settings is inherited, which a fork would carry) in its own session, so a
-Ctrl-C to the terminal's process group reaches only the parent. The two share
+`python -m geol1.onboard.hw.watchdog` (a fresh interpreter: none of the parent's threads or Zenoh
+session, which a fork would carry; the backend starts it before its RT knobs, so it is neither
+SCHED_FIFO nor pinned, which an exec would keep) in its own session, so a Ctrl-C to the
+terminal's process group reaches only the parent. The two share
 
 * a pipe whose write end only the parent holds: end-of-file means the parent is gone;
 * one memory page (memfd) of 32-bit words: a progress counter the parent bumps on every backend
@@ -16,9 +17,9 @@ Ctrl-C to the terminal's process group reaches only the parent. The two share
 Child (`main`): polls every min(timeout / 5, 10 ms). Pipe EOF (the parent exited or was killed)
 -> the disarmed pulse to every motor channel, unless the parent set stop first; armed and no
 progress for `timeout_s` -> the disarmed pulse, tripped = 1; then it exits either way. SIGTERM ->
-the disarmed pulse, exit. The writes go through the same `sysfs.Attr` code as the flight path,
-one open/write/close per channel (the duty file of each channel; a channel whose file fails is
-reported on stderr and the others are still written).
+the disarmed pulse, exit. It asks to be exempt from the OOM killer (oom_score_adj -1000, root
+only). The writes go through the same `sysfs.Attr` code as the flight path, one open/write/close
+per channel (a channel whose file fails is reported on stderr; the others are still written).
 
 A trip is final for the run: the child has exited, the backend latches a kill when it sees the
 tripped word, reports it, and flies on without a watchdog (README, Hardware).
@@ -160,6 +161,11 @@ def main(argv: Sequence[str]) -> int:
     mm = mmap.mmap(int(cfg["shm"]), _PAGE)
     mv = memoryview(mm).cast("I")
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:  # the OOM killer should take anything but the process that stops the motors (needs root)
+        with open("/proc/self/oom_score_adj", "w") as fh:
+            fh.write("-1000")
+    except OSError:
+        pass
 
     def on_term(signum, frame):
         write_disarmed(targets, "SIGTERM")

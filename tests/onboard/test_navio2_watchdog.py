@@ -84,7 +84,7 @@ def _fly(tmp_path, mode):
     line = p.stdout.readline().split()
     if not line or line[0] != "ARMED":
         p.kill()
-        out, err = p.communicate()
+        _, err = p.communicate()
         pytest.fail(f"driver did not arm: {line} {err}")
     return p, int(line[1])
 
