@@ -157,6 +157,8 @@ class Navio2Backend:
         self.adc: Adc | None = None
         self.led: RgbLed | None = None
         self.tick = 0
+        self._t0: float | None = None  # clock at tick 0 (one period before the first sample)
+        self._k_last = 0  # the last sample's tick
         self._t_next = math.nan
         self.temperature = math.nan
         self.battery_V = math.nan
@@ -337,7 +339,21 @@ class Navio2Backend:
         self.temperature = s.temperature
         if t_sample is not None:  # lockstep: the plant's sample time and tick
             return ImuSample(t=t_sample, gyro=s.gyro, accel=s.accel, tick=int(round(t_sample / self.dt)))
-        return ImuSample(t=now, gyro=s.gyro, accel=s.accel, tick=self.tick)
+        # one time base for the node (QA: it ran on the count of reads, t = k dt, while the sample
+        # carried the monotonic clock and fell behind it at every overrun): the sample's time since
+        # start and its tick on that clock, strictly increasing (a late read skips ticks)
+        if self._t0 is None:
+            self._t0 = now - self.dt
+        t = now - self._t0
+        k = max(self._k_last + 1, int(round(t / self.dt)))
+        self._k_last = k
+        return ImuSample(t=t, gyro=s.gyro, accel=s.accel, tick=k)
+
+    @property
+    def shared_clock(self) -> bool:
+        """True in HIL (the plant's time, which the ground's stamps are in too); on the board the
+        time is this clock's own and the node synchronises to the ground by TIMESYNC."""
+        return self._before_read is not None
 
     def set_armed(self, armed: bool) -> None:
         """The onboard state machine arms (True) or disarms (False)."""

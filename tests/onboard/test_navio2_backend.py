@@ -69,6 +69,7 @@ def test_backend_is_a_backend_and_flies_its_io(tmp_path):
     np.testing.assert_allclose(s.gyro, sim.omega, atol=0.02)  # bias removed, body FRD
     np.testing.assert_allclose(s.accel, [0, 0, -G0], atol=0.15)
     assert s.tick == 1 and s.t == pytest.approx(sim.t)
+    assert b.shared_clock  # HIL: the plant's time, the ground's too
     b2_ticks = []
     b._after_write = b2_ticks.append
     b.motors_safe(7)
@@ -281,13 +282,21 @@ def test_real_time_pacing_hits_deadlines_and_warns_on_misses(tmp_path):
                           pace=True, log=logs.append, pwm_poll=fake.sysfs.service)
     b.start()
     sleeps.clear()
-    reads = []
+    reads, ts, ks = [], [], []
     for k in range(200):
         sim.sample()
         s = b.read_imu(0.01)
         reads.append(now[0])
+        ts.append(s.t)
+        ks.append(s.tick)
         if k == 100:
             now[0] += 5e-3  # one slow iteration: a 5 ms stall
+    # one time base (QA: the tick counted reads and fell behind the clock at every overrun): the
+    # sample's time since start, its tick on that clock; the stall's ticks are skipped, not owed
+    assert ks[0] == 1 and np.all(np.diff(ks) >= 1) and ks[-1] >= 204
+    np.testing.assert_allclose(ts, np.array(ks) * 1e-3, atol=0.5e-3 + 1e-9)
+    assert ts[-1] - ts[0] == pytest.approx(reads[-1] - reads[0], abs=20e-6)
+    assert not b.shared_clock  # the board's own clock: the node synchronises to the ground
     per = np.diff(reads)
     ok = np.r_[per[:99], per[102:]]
     assert np.all(np.abs(ok - 1e-3) < 20e-6)  # sharp 1 kHz edges despite the sleep overshoot
