@@ -81,5 +81,11 @@
       <field type="float" name="delay_p99_us" units="us">99th percentile publish-to-delivery delay.</field>
       <field type="float" name="delay_max_us" units="us">Maximum publish-to-delivery delay.</field>
     </message>
+    <message id="53104" name="GEOL1_PLANT_TRUTH">
+      <description>Simulated plant only: the disturbance the attitude L1 estimates, for logs and the dashboard's theta vs theta_hat plot. A real vehicle has no such message.</description>
+      <field type="uint64_t" name="time_usec" units="us">Plant (sim) time.</field>
+      <field type="float[3]" name="theta_e" units="N.m">External moment on the body, theta_e = theta_t + m_a g (r_a x R^T e3) (eq:theta_e_sim), body FRD.</field>
+      <field type="float[3]" name="theta_t" units="N.m">Its time-varying part theta_t (the scenario's disturbance), body FRD.</field>
+    </message>
   </messages>
 </mavlink>

@@ -6334,6 +6334,7 @@ MAVLINK_MSG_ID_GEOL1_THRUST_SETPOINT = 53100
 MAVLINK_MSG_ID_GEOL1_L1_TELEMETRY = 53101
 MAVLINK_MSG_ID_GEOL1_LOOP_TIMING = 53102
 MAVLINK_MSG_ID_GEOL1_LINK_STATS = 53103
+MAVLINK_MSG_ID_GEOL1_PLANT_TRUTH = 53104
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6748,6 +6749,48 @@ class MAVLink_geol1_link_stats_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_geol1_link_stats_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_geol1_plant_truth_message(MAVLink_message):
+    """
+    Simulated plant only: the disturbance the attitude L1 estimates,
+    for logs and the dashboard's theta vs theta_hat plot. A real
+    vehicle has no such message.
+    """
+
+    id = MAVLINK_MSG_ID_GEOL1_PLANT_TRUTH
+    msgname = "GEOL1_PLANT_TRUTH"
+    fieldnames = ["time_usec", "theta_e", "theta_t"]
+    ordered_fieldnames = ["time_usec", "theta_e", "theta_t"]
+    fieldtypes = ["uint64_t", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "theta_e": "N.m", "theta_t": "N.m"}
+    native_format = bytearray(b"<Qff")
+    orders = [0, 1, 2]
+    lengths = [1, 3, 3]
+    array_lengths = [0, 3, 3]
+    crc_extra = 95
+    unpacker = struct.Struct("<Q3f3f")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, theta_e: Sequence[float], theta_t: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_geol1_plant_truth_message.id, MAVLink_geol1_plant_truth_message.msgname)
+        self._fieldnames = MAVLink_geol1_plant_truth_message.fieldnames
+        self._instance_field = MAVLink_geol1_plant_truth_message.instance_field
+        self._instance_offset = MAVLink_geol1_plant_truth_message.instance_offset
+        self.time_usec = time_usec
+        self.theta_e = theta_e
+        self.theta_t = theta_t
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.theta_e[0], self.theta_e[1], self.theta_e[2], self.theta_t[0], self.theta_t[1], self.theta_t[2]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_geol1_plant_truth_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16827,6 +16870,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_GEOL1_L1_TELEMETRY: MAVLink_geol1_l1_telemetry_message,
     MAVLINK_MSG_ID_GEOL1_LOOP_TIMING: MAVLink_geol1_loop_timing_message,
     MAVLINK_MSG_ID_GEOL1_LINK_STATS: MAVLink_geol1_link_stats_message,
+    MAVLINK_MSG_ID_GEOL1_PLANT_TRUTH: MAVLink_geol1_plant_truth_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17606,6 +17650,32 @@ class MAVLink(object):
 
         """
         self.send(self.geol1_link_stats_encode(time_usec, link, delivered, dropped, malformed, rejected, invalid, delay_p50_us, delay_p99_us, delay_max_us), force_mavlink1=force_mavlink1)
+
+    def geol1_plant_truth_encode(self, time_usec: int, theta_e: Sequence[float], theta_t: Sequence[float]) -> MAVLink_geol1_plant_truth_message:
+        """
+        Simulated plant only: the disturbance the attitude L1 estimates, for
+        logs and the dashboard's theta vs theta_hat plot. A real
+        vehicle has no such message.
+
+        time_usec                 : Plant (sim) time. [us] (type:uint64_t)
+        theta_e                   : External moment on the body, theta_e = theta_t + m_a g (r_a x R^T e3) (eq:theta_e_sim), body FRD. [N.m] (type:float)
+        theta_t                   : Its time-varying part theta_t (the scenario's disturbance), body FRD. [N.m] (type:float)
+
+        """
+        return MAVLink_geol1_plant_truth_message(time_usec, theta_e, theta_t)
+
+    def geol1_plant_truth_send(self, time_usec: int, theta_e: Sequence[float], theta_t: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        Simulated plant only: the disturbance the attitude L1 estimates, for
+        logs and the dashboard's theta vs theta_hat plot. A real
+        vehicle has no such message.
+
+        time_usec                 : Plant (sim) time. [us] (type:uint64_t)
+        theta_e                   : External moment on the body, theta_e = theta_t + m_a g (r_a x R^T e3) (eq:theta_e_sim), body FRD. [N.m] (type:float)
+        theta_t                   : Its time-varying part theta_t (the scenario's disturbance), body FRD. [N.m] (type:float)
+
+        """
+        self.send(self.geol1_plant_truth_encode(time_usec, theta_e, theta_t), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

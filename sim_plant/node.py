@@ -9,6 +9,8 @@ Every tick k (T = 1 ms, t = k T) the plant publishes, in this order:
     LOCAL_POSITION_NED +   k % truth_every == 0: ground truth (x, v; R, Omega) for logs, metrics,
     HIL_STATE_QUATERNION   dashboards and `--truth-attitude`; never used by the control loop;
     HIL_SENSOR             the IMU sample at t (time_usec = k * 1000: the tick);
+    GEOL1_PLANT_TRUTH      k % 10 == 0: the moment disturbance theta_e (and theta_t) the L1
+                           estimates, for logs and the dashboard (sim only; after HIL_SENSOR);
 then applies the onboard's HIL_ACTUATOR_CONTROLS through the rotor model and advances one tick.
 
 Lockstep: before advancing from k to k + 1 the plant waits for the onboard's actuator frame of
@@ -50,6 +52,7 @@ from .rotor import RotorCommand
 DT = 1e-3
 IMU_RATE = 1.0 / DT  # Hz: one IMU sample per tick
 MOCAP_EVERY = 4
+THETA_EVERY = 10  # ticks between GEOL1_PLANT_TRUTH frames (100 Hz, the onboard's L1 telemetry rate)
 _ZERO21 = [0.0] * 21
 
 
@@ -98,10 +101,11 @@ class PlantNode:
         self.done = False
         self.peers: dict[str, int] = {}
         self._acts: dict[int, tuple] = {}
-        self._entries = all(hasattr(plant, n) for n in ("imu_entries", "mocap_entries", "truth_entries"))
+        self._entries = all(hasattr(plant, n) for n in ("imu_entries", "mocap_entries", "truth_entries",
+                                                         "theta_entries"))
         self._apply_fractions = getattr(plant, "apply_fractions", None)
         self._keys = {n: bus.key(n) for n in ("ATT_POS_MOCAP", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION",
-                                               "HIL_SENSOR", "HEARTBEAT", "GEOL1_LOOP_TIMING")}
+                                               "HIL_SENSOR", "HEARTBEAT", "GEOL1_LOOP_TIMING", "GEOL1_PLANT_TRUTH")}
         self.n_act = 0
         self.t_wall0: float | None = None
         self.t_wall1: float | None = None
@@ -146,6 +150,13 @@ class PlantNode:
         return (tuple(map(float, tr.x)), tuple(map(float, tr.v)), tuple(map(float, tr.a)),
                 tuple(map(float, np.ravel(tr.R))), tuple(map(float, tr.Omega)))
 
+    def _theta(self) -> tuple:
+        """(theta_t, theta_e) float tuples, N m body."""
+        if self._entries:
+            return self.plant.theta_entries()
+        tr = self.plant.truth()
+        return tuple(map(float, tr.theta_t)), tuple(map(float, tr.theta_e))
+
     def _publish_tick(self) -> None:
         k, t, M = self.k, self.k * DT, self.M
         moc, imus = self._samples()
@@ -168,6 +179,9 @@ class PlantNode:
                              k * 1000, quat_from_entries(*R), Om[0], Om[1], Om[2], 0, 0,
                              int(round(-x[2] * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
                              _i16(a[0] / 9.81e-3), _i16(a[1] / 9.81e-3), _i16(a[2] / 9.81e-3))
+        if k % THETA_EVERY == 0:  # the disturbance the L1 estimates (the dashboard's theta vs theta_hat)
+            th, te = self._theta()
+            self._pub_fields("GEOL1_PLANT_TRUTH", M.MAVLink_geol1_plant_truth_message, t, k * 1000, te, th)
         if k % 1000 == 0:
             while self.hb_sub.poll() is not None:  # the peers' (in flight: read only to keep the queue short)
                 pass

@@ -513,6 +513,13 @@ class SimPlant:
         out, self._mocap = self._mocap, []
         return out
 
+    def theta_entries(self) -> tuple[tuple, tuple]:
+        """(theta_t, theta_e) of `truth()` as float tuples (N m, body)."""
+        if not self.fast:
+            tr = sim_truth(self.model, self._s)
+            return tuple(map(float, tr.theta_t)), tuple(map(float, tr.theta_e))
+        return fast_theta(self._P, self._fs)
+
     def truth_entries(self) -> tuple[tuple, tuple, tuple, tuple, tuple]:
         """(x, v, a, R 9 entries row-major, Omega) of `truth()` as float tuples."""
         if not self.fast:
@@ -563,17 +570,24 @@ def fast_truth(P: _fast.FastParams, s: _fast.FastState) -> Truth:
     f, M0, M1, M2 = _fast.wrench_now(P, s)
     T = _fast.thrust_now(P, s) if P.rotors else tuple((P.Ai[4 * i] * f + P.Ai[4 * i + 1] * M0 + P.Ai[4 * i + 2] * M1
                                     + P.Ai[4 * i + 3] * M2) for i in range(4))
+    th, te = fast_theta(P, s)
+    return Truth(
+        t=s.t, x=np.array(y[0:3]), v=np.array(y[3:6]), a=np.array(s.a),
+        R=np.array(y[6:15]).reshape(3, 3), Omega=np.array(y[15:18]), f=float(f),
+        M=np.array((M0, M1, M2)), T=np.array(T), theta_t=np.array(th), theta_e=np.array(te),
+        F_ext=np.array(P.force(s.t)), contact=s.contact,
+    )  # fmt: skip
+
+
+def fast_theta(P: _fast.FastParams, s: _fast.FastState) -> tuple[tuple, tuple]:
+    """(theta_t, theta_e) N m body as float tuples: theta_e = theta_t + m_a g (r_a x R^T e3)
+    (eq:theta_e_sim; R^T e3 is R's third row)."""
+    y = s.y
     th = P.theta(s.t)
     c0, c1, c2 = P.mgr
     r20, r21, r22 = y[12], y[13], y[14]
     gm = (c1 * r22 - c2 * r21, c2 * r20 - c0 * r22, c0 * r21 - c1 * r20)
-    return Truth(
-        t=s.t, x=np.array(y[0:3]), v=np.array(y[3:6]), a=np.array(s.a),
-        R=np.array(y[6:15]).reshape(3, 3), Omega=np.array(y[15:18]), f=float(f),
-        M=np.array((M0, M1, M2)), T=np.array(T), theta_t=np.array(th),
-        theta_e=np.array((th[0] + gm[0], th[1] + gm[1], th[2] + gm[2])),
-        F_ext=np.array(P.force(s.t)), contact=s.contact,
-    )  # fmt: skip
+    return tuple(th), (th[0] + gm[0], th[1] + gm[1], th[2] + gm[2])
 
 
 __all__ = [
