@@ -46,6 +46,9 @@ def add_process_arguments(
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="SCHED_FIFO priority 1-99 for this process and its zenoh threads (0: off, the default); "
                         "needs root or CAP_SYS_NICE, else a message and the run goes on")
+    p.add_argument("--key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key file: 64 hex characters, 32 raw bytes, or a passphrase "
+                        "(its SHA-256, as MAVProxy's `signing setup`); default: no signing")
     g = p.add_argument_group("transport (Zenoh)")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
     g.add_argument("--zenoh-cpus", default=None, metavar="LIST",
@@ -53,6 +56,23 @@ def add_process_arguments(
                         "(geol1 sil --lockstep on 2 CPUs: see tools.sil.zenoh_cpu_plan)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The 32-byte MAVLink 2 signing secret of `--key FILE` (`codec.SigningKey.from_file`, the
+    loader the dashboard's --key uses), or None without the flag. A missing, unreadable or empty
+    file is a ValueError naming the flag and the file."""
+    from geol1.protocols.codec import SigningKey
+
+    path = getattr(args, "key", None)
+    if not path:
+        return None
+    try:
+        return SigningKey.from_file(path).secret
+    except OSError as exc:
+        raise ValueError(f"--key {path}: cannot read the signing key: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ValueError(f"--key {path}: {exc}") from None
 
 
 def link_factory(profile_name: str | None, scenario: Any, seed: int):
