@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -61,6 +62,7 @@ from . import estimator as est
 from . import state_machine as sm
 from .backend import ImuSample
 
+GROUND_GONE_GRACE_S = 1.0  # lockstep: wall time after the ground's token went before ticking without it
 _tnew = tuple.__new__  # _tnew(NamedTupleClass, fields): its generated __new__'s half cost, per tick
 
 DT = 1e-3  # s, the onboard tick
@@ -786,11 +788,13 @@ class OnboardNode:
         self._hw_events: Any = None  # the backend's take_events() (onboard.hw), if it has one
         self.mocap_unsynced = 0  # mocap frames not used: no clock offset to the ground yet
         self.ts_sub = self.node.subscribe("TIMESYNC", "ground", latest=False, bound=HB_BOUND)
-        if not lockstep:
-            bus.watch_alive(f"geol1/{bus.vehicle}/ground/alive", self._on_alive)
+        self._ground_lost_wall: float | None = None  # time.monotonic() when its token went
+        self._ground_gone_said = False
+        bus.watch_alive(f"geol1/{bus.vehicle}/ground/alive", self._on_alive)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         self.ground_alive = alive
+        self._ground_lost_wall = None if alive else time.monotonic()
 
     # --- publishing with logging ---
     def publish(self, msg: Any, t_pub: float | None) -> None:
@@ -851,8 +855,19 @@ class OnboardNode:
         lookahead, Chandy & Misra). With the ideal link that is the ground's last tick before k;
         with `wifi` (1 ms) the one before that, so the onboard no longer waits for a setpoint
         the ground is still computing. The same frames are due at every tick either way."""
-        if not self.lockstep or not self.ground_alive:
+        if not self.lockstep:
             return True
+        if not self.ground_alive:  # (QA: a killed ground left a hand-run lockstep waiting for ever)
+            if time.monotonic() - self._ground_lost_wall < GROUND_GONE_GRACE_S:
+                return self._ground_frames_ready(k)  # its last frames may still be on the way
+            if not self._ground_gone_said:
+                self._ground_gone_said = True
+                print(f"onboard: the ground went away at t = {k * DT:.3f} s: the lockstep goes on without "
+                      f"its frames (the setpoint failsafe holds, then lands)", file=sys.stderr, flush=True)
+            return True
+        return self._ground_frames_ready(k)
+
+    def _ground_frames_ready(self, k: int) -> bool:
         j_last = math.floor((k - 0.5 - self.lookahead_ticks) / self.ground_period + 1e-9) * self.ground_period
         if j_last < 0:
             return True
