@@ -52,6 +52,9 @@ from .rotor import RotorCommand
 DT = 1e-3
 IMU_RATE = 1.0 / DT  # Hz: one IMU sample per tick
 MOCAP_EVERY = 4
+# HEARTBEAT type and autopilot: MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID (a simulator component, not a
+# flight controller: it said MAV_TYPE_HEXAROTOR 13 on the quadrotor's sysid, QA)
+_HB_PLANT = (0, 8)
 THETA_EVERY = 10  # ticks between GEOL1_PLANT_TRUTH frames (100 Hz, the onboard's L1 telemetry rate)
 _ZERO21 = [0.0] * 21
 
@@ -185,7 +188,7 @@ class PlantNode:
         if k % 1000 == 0:
             while self.hb_sub.poll() is not None:  # the peers' (in flight: read only to keep the queue short)
                 pass
-            self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(13, 0, 0, 0, 4, 3), t)
+            self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(*_HB_PLANT, 0, 0, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second
                 e = np.asarray(self.exec_s[-1000:] or [0.0]) * 1e6
                 pp = np.asarray(self.periods[-1000:]) * 1e6
@@ -258,7 +261,7 @@ class PlantNode:
         while (m := self.hb_sub.poll()) is not None:
             self.peers[self.hb_sub.last.key.split("/")[2]] = int(m.custom_mode)
         bits = sum(PEER_BITS[p] for p in self.peers if p in PEER_BITS)
-        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(13, 0, 0, bits, 3, 3))
+        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(*_HB_PLANT, 0, bits, 3, 3))
         self.bus.publish(self._keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
     def waiting_for(self, need_ground: bool = True) -> list[str]:

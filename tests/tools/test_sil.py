@@ -622,7 +622,7 @@ def test_start_up_waits_until_every_control_frame_has_a_routed_subscriber():
     bare = net2.bus("quad0", "plant")
     ob2 = OnboardNode(net2.bus("quad0", "onboard"), config_from_dict(sc.section("onboard")), sc.vehicle,
                       lockstep=True, link=link_factory("ideal", sc, 0)[1])
-    hb = Codec().encode(dialect.MAVLink_heartbeat_message(13, 0, 0, 0, 3, 3))
+    hb = Codec().encode(dialect.MAVLink_heartbeat_message(0, 8, 0, 0, 3, 3))
     bare.publish(bare.key("HEARTBEAT"), hb, -1.0)
     ob2.startup_heartbeat()
     assert not ob2.peers & PEER_BITS["plant"]
@@ -677,6 +677,41 @@ def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
         assert rc["plant"] == 3 and "the onboard went away" in out, out[-2000:]
         assert rc["ground"] == 3
         assert (tmp_path / "plant" / "plant.json").exists()  # its log and summary were finished
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
+    """Three processes by hand in lockstep, the ground SIGKILLed: the plant and the onboard spun
+    for ever at full CPU, silently (QA: the onboard waited for the ground's frames, it watched the
+    ground's liveliness only in real time). Now the onboard says the ground went away, ticks on
+    without it (1 s of grace for frames still on the way), the setpoint failsafe holds, and both
+    finish the run."""
+    from geol1.tools.sil import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--scenario", "hover", "--lockstep", "--duration", "6", "--seed", "1"]
+    procs = {}
+    try:
+        for n, where in (("plant", ["--listen", ep, "--progress"]), ("onboard", ["--connect", ep]),
+                         ("ground", ["--connect", ep])):
+            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where,
+                                         "--out", str(tmp_path / n)], stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        t0 = time.monotonic()
+        for line in procs["plant"].stdout:  # ticking
+            if "t = 1" in line or time.monotonic() - t0 > 90:
+                break
+        procs["ground"].kill()
+        rc = {n: procs[n].wait(timeout=90) for n in ("plant", "onboard")}
+        out = procs["onboard"].stdout.read()
+        assert rc == {"plant": 0, "onboard": 0}, out[-2000:]
+        assert "the ground went away" in out
+        ob = json.loads((tmp_path / "onboard" / "onboard.json").read_text())
+        assert any("FLYING -> FAILSAFE_HOLD" in e for e in ob["events"])
     finally:
         for p in procs.values():
             if p.poll() is None:
