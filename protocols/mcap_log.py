@@ -27,8 +27,10 @@ dst)` makes one log of several (each process's own), poses derived over the merg
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import os
 import struct
 import threading
 import time
@@ -481,52 +483,247 @@ class Record:
     data: bytes
 
 
-def _iter_raw(path: str | Path, damage: list[str] | None = None) -> Iterator[tuple[Any, Any, Any]]:
-    """(schema, channel, message) in file order: mcap's seeking reader when the file has a
-    summary, else its linear `NonSeekingReader`, stopping at a truncated tail or a corrupt chunk
-    (said in `damage`, when given: what, after how many messages). When the seeking reader fails (QA: a corrupt chunk in an indexed file
-    read as an empty log: it fails at once), the linear reader goes on from the start and yields
-    what it can read past what was already yielded."""
-    from mcap.reader import NonSeekingReader, make_reader
+class Damage(str):
+    """One line saying what of a log could not be read (a ``str``); ``lost``: the messages it
+    took with it when the file says (a damaged chunk's message index), else None."""
 
-    indexed = is_indexed(path)
-    n = 0
-    err: Exception | None = None
+    lost: int | None = None
+
+
+def _damage(text: str, lost: int | None) -> Damage:
+    d = Damage(text)
+    d.lost = lost
+    return d
+
+
+def _read_record(fh: Any, offset: int, opcode: int) -> bytes:
+    """The body of the record of type `opcode` at byte `offset` (ValueError: not that there)."""
+    fh.seek(offset)
+    head = fh.read(9)
+    if len(head) < 9:
+        raise ValueError(f"byte {offset} is past the file's end")
+    op, ln = struct.unpack("<BQ", head)
+    if op != opcode:
+        raise ValueError(f"byte {offset} holds record opcode {op:#04x}, not {opcode:#04x}")
+    body = fh.read(ln)
+    if len(body) < ln:
+        raise ValueError(f"the record at byte {offset} ends past the file's end")
+    return body
+
+
+def _index_times(fh: Any, offsets: dict[int, int]) -> dict[int, list[int]] | None:
+    """A chunk's message index records (at `offsets`, by channel id): the log times they list per
+    channel id; None when they do not read."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+
+    out: dict[int, list[int]] = {}
+    try:
+        for cid, off in offsets.items():
+            mi = MessageIndex.read(ReadDataStream(io.BytesIO(_read_record(fh, off, Opcode.MESSAGE_INDEX))))
+            out.setdefault(mi.channel_id, []).extend(t for t, _ in mi.records)
+    except Exception:  # noqa: BLE001 -- a damaged index: the count is unknown
+        return None
+    return out
+
+
+def _index_counts(fh: Any, offsets: dict[int, int], channels: dict[int, Any]) -> dict[str, int] | None:
+    """Messages per topic in a chunk by its message index records; None when they do not read."""
+    times = _index_times(fh, offsets)
+    if times is None:
+        return None
+    out: dict[str, int] = {}
+    for cid, ts in times.items():
+        ch = channels.get(cid)
+        name = ch.topic if ch is not None else f"channel {cid}"
+        out[name] = out.get(name, 0) + len(ts)
+    return out
+
+
+def _chunk_damage(k: int, n_chunks: int | None, offset: int, t0: int, t1: int, t_ref: int | None,
+                  exc: BaseException, counts: dict[str, int] | None) -> Damage:
+    ref = t0 if t_ref is None else t_ref
+    of = f" of {n_chunks}" if n_chunks else ""
+    what = f"chunk {k}{of} (byte {offset}, log time {(t0 - ref) / 1e9:+.3f} .. {(t1 - ref) / 1e9:+.3f} s " \
+           f"from the log's first message)"
+    why = f"{type(exc).__name__}: {exc}"
+    if counts is None:
+        return _damage(f"{what} does not read ({why}); its messages are lost (how many: unknown, "
+                       "its message index is unreadable)", None)
+    lost = sum(counts.values())
+    top = sorted(counts.items(), key=lambda kv: -kv[1])
+    per = ", ".join(f"{t} {c}" for t, c in top[:4]) + (f", ... ({len(top)} topics)" if len(top) > 4 else "")
+    return _damage(f"{what} does not read ({why}): {lost} messages lost ({per})", lost)
+
+
+def _iter_raw(path: str | Path, damage: list[str] | None = None,
+              metadata: list[Any] | None = None) -> Iterator[tuple[Any, Any, Any]]:
+    """(schema, channel, message) of every message that reads intact, in file order.
+
+    Every chunk's CRC is checked (QA: mcap's readers do not by default, and a corrupted chunk
+    read as garbage or vanished without a word). An indexed file (with a summary) is read chunk
+    by chunk through its chunk index, so a damaged chunk costs only its own messages, which its
+    message index counts; a file without a summary (a killed writer) is read record by record
+    to its truncated tail, skipping a damaged chunk whose record length still holds. What could
+    not be read goes to `damage` (when given) as `Damage` lines naming the chunk, its bytes,
+    its log-time span and the messages lost. `metadata` (a list, when given) gets the file's
+    Metadata records."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import Channel, Chunk, Message, MessageIndex, Metadata, Schema
+    from mcap.stream_reader import breakup_chunk
+
+    note = damage.append if damage is not None else (lambda _d: None)
+    summary = _summary(path)
+    schemas: dict[int, Any] = dict(summary.schemas) if summary is not None else {}
+    channels: dict[int, Any] = dict(summary.channels) if summary is not None else {}
+    orphans = 0  # messages of a channel never defined (its Channel record was in a lost chunk)
+
+    def messages(records: list[Any]) -> Iterator[tuple[Any, Any, Any]]:
+        nonlocal orphans
+        for r in records:
+            if isinstance(r, Message):
+                ch = channels.get(r.channel_id)
+                if ch is None:
+                    orphans += 1
+                    continue
+                yield schemas.get(ch.schema_id), ch, r
+            elif isinstance(r, Channel):
+                channels.setdefault(r.id, r)
+            elif isinstance(r, Schema):
+                schemas.setdefault(r.id, r)
+
     with open(path, "rb") as fh:
-        reader = make_reader(fh) if indexed else NonSeekingReader(fh)
-        # file order: NonSeekingReader's default log-time order sorts everything first and so
-        # raises at a truncated tail before yielding a single message
-        try:
-            for m in reader.iter_messages(log_time_order=False):
-                yield m
-                n += 1
-            return
-        except GeneratorExit:
-            raise
-        except Exception as exc:  # noqa: BLE001 -- mcap raises several kinds on a damaged file
-            err = exc
-    if indexed:
+        if fh.read(8) != b"\x89MCAP0\r\n":
+            raise ValueError(f"{path}: not an MCAP file (no MCAP magic bytes)")
+        size = os.fstat(fh.fileno()).st_size
+        if summary is not None and summary.chunk_indexes:
+            if metadata is not None:
+                _summary_metadata(fh, summary, note, metadata)
+            cis = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            st = summary.statistics
+            t_ref = st.message_start_time if st is not None and st.message_count else None
+            for k, ci in enumerate(cis, 1):
+                try:
+                    body = _read_record(fh, ci.chunk_start_offset, Opcode.CHUNK)
+                    if 9 + len(body) != ci.chunk_length:
+                        raise ValueError(f"{9 + len(body)} bytes, the index says {ci.chunk_length}")
+                    records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
+                except Exception as exc:  # noqa: BLE001 -- mcap/zstd raise several kinds
+                    note(_chunk_damage(k, len(cis), ci.chunk_start_offset, ci.message_start_time,
+                                       ci.message_end_time, t_ref, exc,
+                                       _index_counts(fh, ci.message_index_offsets, channels)))
+                    continue
+                if ci.message_index_offsets:  # our writer indexes every chunk: check the index
+                    have: dict[int, list[int]] = {}
+                    for r in records:
+                        if isinstance(r, Message):
+                            have.setdefault(r.channel_id, []).append(r.log_time)
+                    listed = _index_times(fh, ci.message_index_offsets)
+                    if listed is None or {c: sorted(t) for c, t in listed.items()} != \
+                            {c: sorted(t) for c, t in have.items()}:
+                        note(_damage(f"the message index of chunk {k} of {len(cis)} (byte {ci.chunk_start_offset}"
+                                     f" + {ci.chunk_length}) is damaged: its {sum(map(len, have.values()))} messages read "
+                                     "intact, but indexed readers (Foxglove, time-range queries) miss or "
+                                     "misplace them; `geol1 log recover` rewrites the index", 0))
+                yield from messages(records)
+        else:
+            offset, k, n = 8, 0, 0
+            t_ref: int | None = None
+            bad: tuple[int, int, int, int, BaseException] | None = None  # a damaged chunk
+            bad_counts: dict[str, int] = {}
+
+            def flush_bad() -> None:
+                nonlocal bad
+                if bad is not None:
+                    note(_chunk_damage(bad[0], None, bad[1], bad[2], bad[3], t_ref, bad[4],
+                                       dict(bad_counts) if bad_counts else None))
+                    bad = None
+                    bad_counts.clear()
+
+            while True:
+                fh.seek(offset)
+                head = fh.read(9)
+                if len(head) < 9:
+                    flush_bad()
+                    note(_damage(f"truncated after {n} messages: the file ends at byte {size} "
+                                 "without its data end and footer (a writer stopped early)", None))
+                    break
+                op, ln = struct.unpack("<BQ", head)
+                if offset + 9 + ln > size:
+                    flush_bad()
+                    note(_damage(f"truncated after {n} messages: the record at byte {offset} "
+                                 f"(opcode {op:#04x}, {9 + ln} bytes) ends past the file's end "
+                                 f"(byte {size}; a writer stopped early, or a damaged record "
+                                 "length: what follows is not read)", None))
+                    break
+                body = fh.read(ln)
+                offset += 9 + ln
+                if op != Opcode.MESSAGE_INDEX:
+                    flush_bad()
+                try:
+                    if op == Opcode.CHUNK:
+                        k += 1
+                        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                        if t_ref is None:
+                            t_ref = chunk.message_start_time
+                        try:
+                            records = breakup_chunk(chunk, validate_crc=True)
+                        except Exception as exc:  # noqa: BLE001
+                            bad = (k, offset - 9 - ln, chunk.message_start_time, chunk.message_end_time, exc)
+                            continue
+                        for m in messages(records):
+                            n += 1
+                            yield m
+                    elif op == Opcode.MESSAGE_INDEX:
+                        if bad is not None:
+                            mi = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+                            ch = channels.get(mi.channel_id)
+                            name = ch.topic if ch is not None else f"channel {mi.channel_id}"
+                            bad_counts[name] = bad_counts.get(name, 0) + len(mi.records)
+                    elif op == Opcode.MESSAGE:
+                        m = Message.read(ReadDataStream(io.BytesIO(body)), ln)
+                        if t_ref is None:
+                            t_ref = m.log_time
+                        for x in messages([m]):
+                            n += 1
+                            yield x
+                    elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                        rec = (Schema if op == Opcode.SCHEMA else Channel).read(ReadDataStream(io.BytesIO(body)))
+                        list(messages([rec]))
+                    elif op == Opcode.METADATA and metadata is not None:
+                        metadata.append(Metadata.read(ReadDataStream(io.BytesIO(body))))
+                    elif op in (Opcode.DATA_END, Opcode.FOOTER):
+                        break
+                    elif op == 0:
+                        raise ValueError("opcode 0x00 is no MCAP record")
+                except GeneratorExit:
+                    raise
+                except Exception as exc:  # noqa: BLE001
+                    note(_damage(f"damaged after {n} messages: the record at byte {offset - 9 - ln} "
+                                 f"(opcode {op:#04x}) does not read ({type(exc).__name__}: {exc}); "
+                                 "what follows is not read", None))
+                    break
+            flush_bad()
+    if orphans:
+        note(_damage(f"{orphans} messages of channels defined in a lost chunk are dropped", orphans))
+
+
+def _summary(path: str | Path) -> Any:
+    """The file's summary (mcap's seeking reader), None when it has none or it does not read."""
+    from mcap.reader import make_reader
+
+    try:
         with open(path, "rb") as fh:
-            k = 0
-            try:
-                for m in NonSeekingReader(fh).iter_messages(log_time_order=False):
-                    k += 1
-                    if k > n:
-                        yield m
-                        n += 1
-            except GeneratorExit:
-                raise
-            except Exception as exc:  # noqa: BLE001
-                err = exc
-            else:
-                err = None
-    if err is not None and damage is not None:
-        damage.append(f"damaged after {n} messages ({type(err).__name__}: {err})")
+            return make_reader(fh).get_summary()
+    except Exception:  # noqa: BLE001
+        return None
 
 
 def iter_records(path: str | Path, damage: list[str] | None = None) -> Iterator[Record]:
-    """Every message of a log; a truncated or damaged file yields what reads, and says what
-    stopped it in `damage` (a list, when given)."""
+    """Every message of a log that reads intact; a truncated or damaged file yields what reads,
+    and says what it could not read in `damage` (a list, when given: `Damage` lines)."""
     for sch, ch, m in _iter_raw(path, damage):
         yield Record(ch.topic, sch.name if sch else "", ch.message_encoding, m.log_time,
                      m.publish_time, m.data)
@@ -534,32 +731,64 @@ def iter_records(path: str | Path, damage: list[str] | None = None) -> Iterator[
 
 def is_indexed(path: str | Path) -> bool:
     """Does the file open with mcap's seeking reader (has a summary)?"""
-    from mcap.reader import make_reader
+    return _summary(path) is not None
 
-    try:
+
+def read_metadata(path: str | Path, damage: list[str] | None = None) -> dict[str, dict[str, str]]:
+    """The file's Metadata records by name (e.g. ``geol1``: the run's scenario, seed, ...)."""
+    md: list[Any] = []
+    summary = _summary(path)
+    if summary is not None and summary.chunk_indexes:
         with open(path, "rb") as fh:
-            return make_reader(fh).get_summary() is not None
-    except Exception:
-        return False
+            _summary_metadata(fh, summary, damage.append if damage is not None else (lambda _d: None), md)
+    else:
+        for _ in _iter_raw(path, damage, md):
+            pass
+    out: dict[str, dict[str, str]] = {}
+    for m in md:
+        out.setdefault(m.name, {}).update(m.metadata)
+    return out
 
 
-def recover(src: str | Path, dst: str | Path) -> int:
-    """Rewrite a (possibly truncated) log into an indexed one; returns the messages copied."""
+def _summary_metadata(fh: Any, summary: Any, note: Any, out: list[Any]) -> None:
+    """An indexed file's Metadata records, found through its summary's metadata index."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import Metadata
+
+    for mi in summary.metadata_indexes:
+        try:
+            out.append(Metadata.read(ReadDataStream(io.BytesIO(_read_record(fh, mi.offset, Opcode.METADATA)))))
+        except Exception as exc:  # noqa: BLE001
+            note(_damage(f"metadata {mi.name!r} at byte {mi.offset} does not read "
+                         f"({type(exc).__name__}: {exc})", 0))
+
+
+def recover(src: str | Path, dst: str | Path, damage: list[str] | None = None) -> int:
+    """Rewrite a truncated or damaged log into an indexed one: every message that reads intact,
+    each on a channel of its own (topic, schema) as in the source (a key's bad frames apart from
+    its good ones), and the source's metadata records. What could not be read goes to `damage`
+    (a list, when given). Returns the messages copied."""
     schemas_out: dict[tuple[str, str, bytes], int] = {}
-    ch_out: dict[str, int] = {}
+    ch_out: dict[tuple[Any, ...], int] = {}  # (topic, schema name, encoding, data, message encoding)
+    md: list[Any] = []
     n = 0
     with open(dst, "wb") as out:
         w = Writer(out, compression=CompressionType.ZSTD)
         w.start(profile="", library="geol1 log recover")
-        for topic, (sname, senc, sdata), menc, rec in _iter_full(src):
-            k = (sname, senc, sdata)
+        for sch, ch, rec in _iter_raw(src, damage, md):
+            k = (sch.name, sch.encoding, bytes(sch.data)) if sch else ("", "", b"")
             if k not in schemas_out:
-                schemas_out[k] = w.register_schema(name=sname, encoding=senc, data=sdata)
-            if topic not in ch_out:
-                ch_out[topic] = w.register_channel(topic=topic, message_encoding=menc, schema_id=schemas_out[k])
-            w.add_message(channel_id=ch_out[topic], log_time=rec.log_time, publish_time=rec.publish_time,
+                schemas_out[k] = w.register_schema(name=k[0], encoding=k[1], data=k[2])
+            ck = (ch.topic, *k[:3], ch.message_encoding)
+            if ck not in ch_out:
+                ch_out[ck] = w.register_channel(topic=ch.topic, message_encoding=ch.message_encoding,
+                                                schema_id=schemas_out[k])
+            w.add_message(channel_id=ch_out[ck], log_time=rec.log_time, publish_time=rec.publish_time,
                           data=rec.data, sequence=rec.sequence)
             n += 1
+        for m in md:
+            w.add_metadata(m.name, dict(m.metadata))
         w.finish()
     return n
 
@@ -568,20 +797,24 @@ POSE_SOURCES = ("LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "GEOL1_L1_TELEMETR
 
 
 def merge(sources: Sequence[str | Path], dst: str | Path, *, metadata: dict[str, str] | None = None,
-          poses: bool = True) -> int:
+          poses: bool = True, damage: list[str] | None = None) -> int:
     """One log from several (e.g. each process's own, `geol1 sil --lockstep` over Zenoh): every bus
     message of the sources in log-time order (equal times: the sources' order, then file order, so
     each topic keeps its order), with its schema and channel; the Foxglove pose channels (/tf,
     /pose/...) are derived afresh over the merged stream, as one logger seeing every frame would
-    (a source's own pose channels are left out). Truncated sources give what they hold. Returns
+    (a source's own pose channels are left out). Truncated or damaged sources give what reads
+    intact; what does not goes to `damage` (a list, when given: "<source>: <Damage>"). Returns
     the messages written."""
     import heapq
 
     def stream(path: str | Path) -> Iterator[tuple[int, str, tuple[str, str, bytes], str, Any]]:
-        for topic, sk, menc, m in _iter_full(path):
+        dmg: list[str] = []
+        for topic, sk, menc, m in _iter_full(path, dmg):
             if topic == "/tf" or topic.startswith("/pose/"):
                 continue
             yield m.log_time, topic, sk, menc, m
+        if damage is not None:
+            damage.extend(f"{path}: {d}" for d in dmg)
 
     lg = McapLogger(dst, timer=False, poses=poses, metadata=metadata)
     n = 0
@@ -598,8 +831,9 @@ def merge(sources: Sequence[str | Path], dst: str | Path, *, metadata: dict[str,
     return n
 
 
-def _iter_full(path: str | Path) -> Iterator[tuple[str, tuple[str, str, bytes], str, Any]]:
-    for sch, ch, m in _iter_raw(path):
+def _iter_full(path: str | Path, damage: list[str] | None = None,
+               ) -> Iterator[tuple[str, tuple[str, str, bytes], str, Any]]:
+    for sch, ch, m in _iter_raw(path, damage):
         sk = (sch.name, sch.encoding, bytes(sch.data)) if sch else ("", "", b"")
         yield ch.topic, sk, ch.message_encoding, m
 

@@ -31,7 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--topic", action="append", required=True,
                    help="topic name or suffix, e.g. plant/HIL_SENSOR (repeatable)")
     p.add_argument("--csv", action="store_true", help="CSV (default); one file per topic with -o DIR")
-    p.add_argument("-o", "--output", help="output file (one topic) or directory; default stdout")
+    p.add_argument("-o", "--output", help="output file (one topic; its bad frames go to <name>_bad_frame.csv) "
+                   "or directory (several topics: an existing one, or a new name without a suffix); "
+                   "default stdout (one topic)")
     p = sub.add_parser("record", help="record every bus message (geol1/**) into an MCAP file")
     p.add_argument("output")
     p.add_argument("--key", default="geol1/**", help="key expression to record (default geol1/**)")
@@ -59,14 +61,30 @@ def check_mcap(path: str) -> None:
 
 
 def _merge(args: argparse.Namespace) -> int:
-    from geol1.protocols.mcap_log import merge
+    from geol1.protocols.mcap_log import merge, read_metadata
 
     for f in args.files:
         check_mcap(f)
     if any(Path(args.output).resolve() == Path(f).resolve() for f in args.files):
         raise ValueError("geol1 log merge: the output must differ from the inputs")
-    n = merge(args.files, args.output)
-    print(f"merged {n} messages from {len(args.files)} logs -> {args.output}")
+    # the sources' geol1 metadata (scenario, seed, ...; sil's own merge passes its copy): the keys
+    # every source that has them agrees on; a key they disagree on is left out, and said
+    vals: dict[str, dict[str, list[str]]] = {}
+    for f in args.files:
+        for k, v in read_metadata(f).get("geol1", {}).items():
+            vals.setdefault(k, {}).setdefault(v, []).append(Path(f).name)
+    meta = {k: next(iter(by)) for k, by in vals.items() if len(by) == 1}
+    for k, by in sorted(vals.items()):
+        if len(by) > 1:
+            print(f"geol1 log merge: the sources disagree on metadata {k!r} ("
+                  + "; ".join(f"{v!r}: {', '.join(fs)}" for v, fs in by.items()) + "): left out",
+                  file=sys.stderr)
+    damage: list[str] = []
+    n = merge(args.files, args.output, metadata=meta or None, damage=damage)
+    for d in damage:
+        print(f"geol1 log merge: {d}", file=sys.stderr)
+    print(f"merged {n} messages from {len(args.files)} logs -> {args.output} (metadata: "
+          f"{', '.join(f'{k}={v}' for k, v in meta.items()) or 'none'})")
     return 0
 
 
@@ -106,14 +124,18 @@ def _info(args: argparse.Namespace) -> int:
     summary = {
         "file": args.file, "indexed": indexed, "messages": len(t_all), "channels": len(per),
         "duration_s": (max(t_all) - min(t_all)) / 1e9 if t_all else 0.0, "topics": rows,
-        "damage": damage[0] if damage else None,
+        "damage": list(damage),  # what does not read, one line each (empty: none)
+        "messages_lost": (sum(d.lost for d in damage) if all(getattr(d, "lost", None) is not None
+                                                              for d in damage) else None),
     }
     # a truncated log (a killed writer: no summary) is expected and says "NOT indexed"; damage
     # inside an indexed one is not, and makes the command fail (QA: it read as an empty log, exit 0)
     bad = bool(damage) and indexed
+    for d in damage:
+        print(f"geol1 log info: {args.file}: {d}", file=sys.stderr)
     if damage:
-        print(f"geol1 log info: {args.file}: {damage[0]}; `geol1 log recover` keeps what reads",
-              file=sys.stderr)
+        print(f"geol1 log info: {args.file}: the counts below are of what reads; `geol1 log recover` "
+              "keeps it", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
         return 1 if bad else 0
@@ -134,7 +156,10 @@ def _recover(args: argparse.Namespace) -> int:
     if Path(args.output).resolve() == Path(args.file).resolve():
         print("geol1 log recover: output must differ from input", file=sys.stderr)
         return 2
-    n = recover(args.file, args.output)
+    damage: list[str] = []
+    n = recover(args.file, args.output, damage)
+    for d in damage:  # what was not copied (a truncated tail, a damaged chunk: its messages)
+        print(f"geol1 log recover: {args.file}: dropped: {d}", file=sys.stderr)
     print(f"recovered {n} messages from {args.file} -> {args.output} (indexed: {is_indexed(args.output)})")
     return 0
 
@@ -146,11 +171,14 @@ def _flat(name: str, v) -> list[tuple[str, object]]:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from geol1.protocols.mcap_log import iter_records
+    from geol1.protocols.mcap_log import BAD_SUFFIX, is_indexed, iter_records
 
     wanted = args.topic
+    # one table per (topic, schema): a key's bad frames (schema geol1.bad_frame) are a table of
+    # their own, `<topic>:bad_frame` (QA: their hex/reason rows were mixed into the message's CSV)
     rows: dict[str, list[dict]] = {}
-    for r in iter_records(args.file):
+    damage: list[str] = []
+    for r in iter_records(args.file, damage):
         if r.encoding != "json" or not any(r.topic == w or r.topic.endswith(w) for w in wanted):
             continue
         try:
@@ -160,7 +188,9 @@ def _export(args: argparse.Namespace) -> int:
         row = {"log_time_s": r.log_time / 1e9, "publish_time_s": r.publish_time / 1e9}
         for k, v in d.items():
             row.update(_flat(k, v))
-        rows.setdefault(r.topic, []).append(row)
+        rows.setdefault(r.topic + BAD_SUFFIX if r.schema == "geol1.bad_frame" else r.topic, []).append(row)
+    for d in damage:
+        print(f"geol1 log export: {args.file}: {d}", file=sys.stderr)
     if not rows:
         print(f"geol1 log export: no JSON messages on {wanted} in {args.file}", file=sys.stderr)
         return 1
@@ -169,27 +199,41 @@ def _export(args: argparse.Namespace) -> int:
         print(f"geol1 log export: no JSON messages on {unmatched} in {args.file} (topics exported: "
               f"{', '.join(rows)}); nothing written", file=sys.stderr)
         return 1
-    out_dir = None
-    if args.output and (len(rows) > 1 or Path(args.output).is_dir()):
-        out_dir = Path(args.output)
-        out_dir.mkdir(parents=True, exist_ok=True)
-    for topic, rs in rows.items():
+    good = [t for t in rows if not t.endswith(BAD_SUFFIX)]
+    out = Path(args.output) if args.output else None
+    to_dir = out is not None and (out.is_dir() or (len(good) > 1 and not out.suffix and not out.exists()))
+    if len(good) > 1 and not to_dir:  # (QA: `-o lpn.csv` became a directory; stdout got several CSVs)
+        where = f"-o {args.output} is not a directory" if out is not None else "stdout takes one CSV"
+        print(f"geol1 log export: --topic {' '.join(wanted)} matches {len(good)} topics "
+              f"({', '.join(good)}) and {where}: give -o an existing directory (one CSV per topic) "
+              "or a --topic matching one; nothing written", file=sys.stderr)
+        return 1
+    targets: dict[str, Path | None] = {}
+    if to_dir:
+        assert out is not None
+        out.mkdir(parents=True, exist_ok=True)
+        targets = {t: out / (t.replace("/", "_").replace(":", "_") + ".csv") for t in rows}
+    elif out is not None:  # one topic: its CSV, and its bad frames beside it
+        targets = {t: (out.with_name(out.stem + "_bad_frame" + (out.suffix or ".csv"))
+                       if t.endswith(BAD_SUFFIX) else out) for t in rows}
+    else:
+        targets = {t: None for t in good}
+        for t in rows:
+            if t.endswith(BAD_SUFFIX):
+                print(f"geol1 log export: {len(rows[t])} bad frames on {t[:-len(BAD_SUFFIX)]} not "
+                      "written (stdout takes the messages' CSV; -o FILE writes them beside it)",
+                      file=sys.stderr)
+    for topic, dest in targets.items():
+        rs = rows[topic]
         cols = list(dict.fromkeys(k for r in rs for k in r))
-        if out_dir is not None:
-            fh = open(out_dir / (topic.replace("/", "_") + ".csv"), "w", newline="")
-        elif args.output:
-            fh = open(args.output, "w", newline="")
-        else:
-            fh = sys.stdout
-            if len(rows) > 1:
-                print(f"# {topic}")
+        fh = sys.stdout if dest is None else open(dest, "w", newline="")
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         w.writerows(rs)
         if fh is not sys.stdout:
             fh.close()
-            print(f"{topic}: {len(rs)} rows -> {fh.name}", file=sys.stderr)
-    return 0
+            print(f"{topic}: {len(rs)} rows -> {dest}", file=sys.stderr)
+    return 1 if damage and is_indexed(args.file) else 0
 
 
 def _record(args: argparse.Namespace) -> int:

@@ -370,9 +370,10 @@ def test_log_info_lists_a_keys_bad_frames_on_their_own_row(tmp_path, capsys):
 
 
 def test_a_corrupt_chunk_in_an_indexed_log_is_reported_and_the_rest_recovered(tmp_path, capsys):
-    """Bytes overwritten inside an indexed log: mcap's seeking reader fails at once, and the log
-    read as empty with exit 0 (QA). Now the linear reader gives every chunk before the damage,
-    `log info` names the damage and exits 1, and `log recover` keeps what reads."""
+    """Bytes overwritten inside an indexed log: mcap's seeking reader failed at once, and the log
+    read as empty with exit 0 (QA). Now every other chunk reads, `log info` names the damage and
+    exits 1, and `log recover` keeps what reads (test_protocols_mcap_damage.py: the chunk, its
+    span and the messages lost)."""
     p = tmp_path / "c.mcap"
     log = McapLogger(p, timer=False, poses=False, chunk_size=4096)
     c = Codec()
@@ -388,7 +389,8 @@ def test_a_corrupt_chunk_in_an_indexed_log_is_reported_and_the_rest_recovered(tm
     assert geol1_main(["log", "info", str(p), "--json"]) == 1
     captured = capsys.readouterr()
     info = json.loads(captured.out)
-    assert 500 < info["messages"] < 3000 and info["damage"].startswith(f"damaged after {info['messages']} messages")
+    assert 2500 < info["messages"] < 3000 and len(info["damage"]) == 1
+    assert info["messages_lost"] == 3000 - info["messages"] and info["damage"][0].startswith("chunk ")
     assert "log recover" in captured.err
     n = recover(p, tmp_path / "r.mcap")
     assert n == info["messages"] and is_indexed(tmp_path / "r.mcap")

@@ -49,7 +49,8 @@ class Follower:
             return None
         self.period = max(self.MIN_PERIOD, 3.0 * (time.perf_counter() - t0))
         self._seen = stamp
-        fd.notes.clear()  # a log being written has no summary yet: that is expected here
+        # a log being written has no summary yet: that is expected here; damage is not
+        fd.notes = [n for n in fd.notes if n.startswith("damaged log:")]
         fd.truncated = False
         fd.source = f"{self.run_dir} (following)"
         return fd

@@ -327,6 +327,7 @@ class FlightData:
     source: str = ""
     notes: list[str] = field(default_factory=list)  # e.g. "truncated log: read linearly"
     truncated: bool = False
+    damage: list = field(default_factory=list)  # "<file>: <what does not read>" (mcap_log.Damage)
     files: list = field(default_factory=list)  # the log files read (replay)
     run_summary: dict = field(default_factory=dict)  # summary.json of a geol1 sil run, if any
     truncated_files: list = field(default_factory=list)

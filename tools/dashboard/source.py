@@ -319,6 +319,7 @@ class LogLoader:
         self.records = 0
         self.decoded = 0
         self.truncated: list[Path] = []
+        self.damage: list[str] = []  # "<file name>: <what does not read>" (mcap_log.Damage lines)
         self.done = threading.Event()
         self.error: Exception | None = None
         self.seconds = 0.0
@@ -347,8 +348,9 @@ class LogLoader:
             for f in self.files:
                 if not mcap_log.is_indexed(f):
                     self.truncated.append(f)
+                dmg: list[str] = []
                 try:
-                    for r in mcap_log.iter_records(f):
+                    for r in mcap_log.iter_records(f, dmg):
                         self.records += 1
                         topic = r.topic
                         w = wanted.get(topic)
@@ -375,6 +377,13 @@ class LogLoader:
                     raise ValueError(
                         f"{f}: cannot read as an MCAP log ({type(exc).__name__}: {exc})"
                     ) from exc
+                finally:
+                    # a truncated file's cut tail is the note below; anything else (a damaged
+                    # chunk, index, record) is said as the reader found it (QA: silently dropped)
+                    self.damage.extend(
+                        f"{f.name}: {d}" for d in dmg
+                        if not (f in self.truncated and d.startswith("truncated after"))
+                    )
         except Exception as exc:
             self.error = exc
         finally:
@@ -399,7 +408,7 @@ class LogLoader:
 
     def _to_cache(self) -> None:
         cp = cache_path(self.files)
-        if cp is None or self.truncated or self.error is not None:
+        if cp is None or self.truncated or self.damage or self.error is not None:
             return  # a truncated file may still grow (or be recovered): decode it again
         try:
             _save_cache(cp, self.buffer.arrays())
@@ -441,8 +450,9 @@ class LogLoader:
                 elif kind == "progress":
                     self.records, self.decoded = payload
                 elif kind == "done":
-                    self.records, self.decoded, truncated, err = payload
+                    self.records, self.decoded, truncated, damage, err = payload
                     self.truncated = [Path(f) for f in truncated]
+                    self.damage = list(damage)
                     if err:
                         self.error = ValueError(err)
                     break
@@ -469,7 +479,10 @@ class LogLoader:
         fd.run_summary = _run_summary(self.files[0].parent)
         fd.truncated_files = list(self.truncated)
         fd.truncated = bool(self.truncated)
+        fd.damage = list(self.damage)
         if self.done.is_set():
+            for d in self.damage:
+                fd.notes.append(f"damaged log: {d}. The plots miss what it lost.")
             for f in self.truncated:
                 fd.notes.append(
                     f"{f.name} has no index or summary (its writer stopped early): read linearly up to "
@@ -497,6 +510,7 @@ def _decode_child(files: list[str], max_rate: float | None, tx: Any, period: flo
     loader.buffer = TopicBuffer()
     loader.records = loader.decoded = 0
     loader.truncated = []
+    loader.damage = []
     loader.done = threading.Event()
     loader.error = None
     loader.seconds = 0.0
@@ -507,7 +521,8 @@ def _decode_child(files: list[str], max_rate: float | None, tx: Any, period: flo
         tx.send(("progress", (loader.records, loader.decoded)))
     tx.send(("chunks", loader.buffer.take_new()))
     err = None if loader.error is None else str(loader.error)
-    tx.send(("done", (loader.records, loader.decoded, [str(f) for f in loader.truncated], err)))
+    tx.send(("done", (loader.records, loader.decoded, [str(f) for f in loader.truncated],
+                      list(map(str, loader.damage)), err)))
     tx.close()
 
 
