@@ -11,7 +11,7 @@ import pytest
 from geol1.tools.dashboard import source
 from geol1.tools.dashboard.app import playhead_axes, plot_arrays
 from geol1.tools.dashboard.data import Signal, ViewerTrack, decimate, events_of, flight_from_topics
-from geol1.tools.dashboard.testing import playhead_of, sil_log, truncated_copy, truncated_run
+from geol1.tools.dashboard.testing import damaged_run, playhead_of, sil_log, truncated_copy, truncated_run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -248,6 +248,24 @@ def test_truncated_log_opens_by_linear_read_and_recovers(flight_log, tmp_path):
     assert lone.truncated and lone.x is not None and len(lone.x) < len(fd.x)
 
 
+def test_a_damaged_chunk_is_a_note_and_the_rest_replays(flight_log, tmp_path, monkeypatch):
+    """QA: a corrupted chunk of an indexed log vanished (or turned to garbage) without a word."""
+    run, name, lost = damaged_run(flight_log, tmp_path / "run")
+    whole = source.LogLoader(flight_log, max_rate=None)
+    whole.run()
+    loader = source.LogLoader(run, max_rate=None)
+    loader.run()
+    assert loader.error is None and loader.records == whole.records - lost
+    fd = loader.flight()
+    assert fd is not None and len(fd.damage) == 1 and fd.damage[0].startswith(f"{name}: chunk ")
+    assert [n for n in fd.notes if n.startswith("damaged log:")] == [
+        f"damaged log: {fd.damage[0]}. The plots miss what it lost."]
+    assert f"{lost} messages lost" in fd.damage[0]
+    monkeypatch.setenv("GEOL1_DASHBOARD_CACHE", str(tmp_path / "cache"))
+    loader._to_cache()  # not cached: the next open says it again
+    assert not source.cache_path(loader.files).exists()
+
+
 def test_load_log_errors_are_clear(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such log"):
         source.load_log(tmp_path / "nope.mcap")
@@ -317,3 +335,34 @@ def test_a_merged_flight_log_stands_for_its_sources(tmp_path):
     assert [f.name for f in source.run_files(run / "plant.mcap", siblings=False)] == ["plant.mcap"]
     (run / "flight.mcap").unlink()  # a run still being written (--follow): the per-process logs
     assert [f.name for f in source.run_files(run)] == ["ground.mcap", "notes.mcap", "onboard.mcap", "plant.mcap"]
+
+
+@pytest.mark.parametrize("t0_ns", [0, 1_765_680_000_123_456_789])
+def test_a_250_hz_topic_keeps_every_sample_at_the_default_max_rate(tmp_path, t0_ns):
+    """QA: float-second differences of 4 ms samples round below 1/250 s, and the replay thinned
+    ~26 % of a 250 Hz topic away (at the default max_rate = 250 Hz); a 1 kHz topic still thins
+    to 250 Hz. Sim-time (from 0) and wall-clock (epoch) publish times, from a real MCAP file."""
+    from geol1.protocols.codec import Codec
+    from geol1.protocols.mcap_log import McapLogger
+
+    p = tmp_path / "f.mcap"
+    c = Codec()
+    lg = McapLogger(p, timer=False, poses=False)
+    for i in range(1000):
+        t = t0_ns + i * 1_000_000  # 1 kHz ATT_POS_MOCAP, 250 Hz LOCAL_POSITION_NED
+        lg.record(f"{K}/plant/ATT_POS_MOCAP", c.pack("ATT_POS_MOCAP", time_usec=i, q=[1, 0, 0, 0]), t, t)
+        if i % 4 == 0:
+            lg.record(f"{K}/plant/LOCAL_POSITION_NED",
+                      c.pack("LOCAL_POSITION_NED", time_boot_ms=i, x=float(i), y=0.0, z=0.0), t, t)
+    lg.close()
+    loader = source.LogLoader(p, siblings=False)
+    loader.run()
+    assert loader.error is None
+    topics = loader.buffer.arrays()
+    assert list(topics[f"{K}/plant/LOCAL_POSITION_NED"]["x"]) == [float(i) for i in range(0, 1000, 4)]
+    assert len(topics[f"{K}/plant/ATT_POS_MOCAP"]["t"]) == 250
+    # the live buffer's thinning (float seconds) keeps a 250 Hz stream whole as well
+    buf = source.TopicBuffer(max_rate=250.0)
+    for i in range(0, 1000, 4):
+        buf.add(f"{K}/plant/LOCAL_POSITION_NED", (t0_ns + i * 1_000_000) * 1e-9, {"x": float(i)})
+    assert len(buf.arrays()[f"{K}/plant/LOCAL_POSITION_NED"]["t"]) == 250

@@ -21,6 +21,7 @@ from geol1.tools.dashboard.testing import (
     Served,
     ViserClient,
     chromium_path,
+    damaged_run,
     image_stats,
     playhead_of,
     sil_log,
@@ -200,6 +201,30 @@ def test_truncated_log_is_served_with_a_recover_offer(flight_log, tmp_path):
     assert "replaying" in out
     recovered = run / cut_name.replace(".mcap", ".recovered.mcap")
     assert recovered.exists() and not source.load_log(recovered, siblings=False).truncated
+
+
+def test_a_damaged_chunk_is_named_on_the_page(flight_log, tmp_path):
+    """QA: a corrupted chunk of an indexed log was silently dropped (or read as garbage); the
+    page now says which chunk of which file and how many messages it lost."""
+    run, name, lost = damaged_run(flight_log, tmp_path / "run")
+    srv = Served(run)
+    try:
+        srv.wait_ready()
+
+        async def check() -> str:
+            async with ViserClient(srv.url) as c:
+                assert await c.until(
+                    lambda s: any(
+                        "damaged log:" in str(g["props"].get("_markdown", "")) for g in s.gui.values()
+                    ),
+                    timeout=30,
+                )
+                return " ".join(str(g["props"].get("_markdown", "")) for g in c.state.gui.values())
+
+        md = asyncio.run(check())
+    finally:
+        srv.stop()
+    assert f"damaged log: {name}: chunk " in md and f"{lost} messages lost" in md, md
 
 
 @pytest.mark.skipif(

@@ -56,6 +56,10 @@ class TopicBuffer:
     """
 
     KEEP_ALL = ("STATUSTEXT", "HEARTBEAT", "COMMAND_ACK")
+    #: thinning keeps a sample 1/max_rate minus this fraction after the last one: a stream at
+    #: exactly max_rate stays whole (QA: 4 ms differences of float seconds, or of sim-time
+    #: stamps rounded to ns, fell below 1/250 s and ~26 % of a 250 Hz topic was thinned away)
+    SLACK = 1e-3
 
     def __init__(self, max_rate: float | None = None, window: float | None = None) -> None:
         self.max_rate = max_rate
@@ -73,7 +77,8 @@ class TopicBuffer:
             if c is None:
                 c = self._cols[topic] = _Columns()
             name = topic.rsplit("/", 1)[-1]
-            if self.max_rate and name not in self.KEEP_ALL and t - c.last_t < 1.0 / self.max_rate:
+            if (self.max_rate and name not in self.KEEP_ALL
+                    and t - c.last_t < (1.0 - self.SLACK) / self.max_rate):
                 if c.rows:  # thinned, but the newest sample always stays (live follows it)
                     c.rows[-1] = fields
                     c.t[-1] = t
@@ -341,8 +346,10 @@ class LogLoader:
 
         t_start = time.perf_counter()
         keep_all = set(TopicBuffer.KEEP_ALL)
-        min_dt = 0.0 if not self.max_rate else 1.0 / self.max_rate
-        last: dict[str, float] = {}
+        # thinning on integer ns (publish times), with TopicBuffer's slack: a topic at max_rate
+        # keeps every sample
+        min_dt = 0 if not self.max_rate else int((1.0 - TopicBuffer.SLACK) * 1e9 / self.max_rate)
+        last: dict[str, int] = {}
         wanted: dict[str, bool] = {}
         try:
             for f in self.files:
@@ -363,15 +370,15 @@ class LogLoader:
                         keep, every = w
                         if not keep or r.encoding != "json":
                             continue
-                        t = (r.publish_time or r.log_time) * 1e-9
-                        if not every and t - last.get(topic, -1e18) < min_dt:
+                        t_ns = r.publish_time or r.log_time
+                        if not every and topic in last and t_ns - last[topic] < min_dt:
                             continue
                         try:
                             d = loads(r.data)
                         except ValueError:
                             continue
-                        last[topic] = t
-                        self.buffer.add(topic, t, {k: d[k] for k in keep if k in d})
+                        last[topic] = t_ns
+                        self.buffer.add(topic, t_ns * 1e-9, {k: d[k] for k in keep if k in d})
                         self.decoded += 1
                 except Exception as exc:  # not an MCAP file at all, unreadable header, ...
                     raise ValueError(

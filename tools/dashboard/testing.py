@@ -81,6 +81,34 @@ def truncated_run(run_dir: Path, dst_dir: Path, fraction: float = 0.6) -> tuple[
     return dst_dir, victim.name
 
 
+def damaged_run(run_dir: Path, dst_dir: Path) -> tuple[Path, str, int]:
+    """A copy of a run directory whose largest log has 100 bytes flipped at a middle chunk's
+    offset + 200 (QA's corrupted chunk; the summary stays intact).
+
+    Returns (the copy, the name of the damaged file, the messages of that chunk)."""
+    from mcap.reader import make_reader
+
+    from geol1.protocols.mcap_log import _index_counts
+
+    dst_dir = Path(dst_dir)
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    logs = [f for f in Path(run_dir).glob("*.mcap") if not f.name.endswith(".recovered.mcap")]
+    victim = max(logs, key=lambda f: f.stat().st_size)
+    for f in Path(run_dir).iterdir():
+        if f.is_file() and not f.name.endswith(".recovered.mcap"):
+            shutil.copy(f, dst_dir / f.name)
+    with open(victim, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+        cis = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        ci = cis[len(cis) // 2]
+        n = sum((_index_counts(fh, ci.message_index_offsets, summary.channels) or {}).values())
+    data = bytearray(victim.read_bytes())
+    o = ci.chunk_start_offset + 200
+    data[o:o + 100] = bytes(b ^ 0xFF for b in data[o:o + 100])
+    (dst_dir / victim.name).write_bytes(bytes(data))
+    return dst_dir, victim.name, n
+
+
 class Served:
     """``geol1 dashboard --log LOG --port P`` (or other source flags, ``log=None`` + ``extra``)
     as a subprocess; `url`, `t_started`, `wait_ready()`, `stop()`."""
