@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import threading
+
+from geol1.protocols.shell import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,9 +41,7 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     session = zenoh.open(router_config(args))
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()  # (a lock-free flag: a threading.Event deadlocked on a second Ctrl-C)
     info = session.info
     eps = json.loads(router_config(args).get_json("listen/endpoints"))
     print(f"geol1 router: zid {info.zid()} listening on {', '.join(eps)}", flush=True)

@@ -2,7 +2,7 @@
 
 The Zenoh session from the shared command-line flags (`--zenoh-config FILE`, else peer mode
 listening on `--listen` / 127.0.0.1 and connecting to `--connect`), the process's own MCAP log
-in `--out` (unless `--no-log`), SIGINT/SIGTERM turned into a stop event the loop polls, and
+in `--out` (unless `--no-log`), SIGINT/SIGTERM turned into a stop flag the loop polls (`StopFlag`: no lock in the handler), and
 optionally SCHED_FIFO (`--rt-priority N`, what `geol1 sil` asks for in real time).
 """
 
@@ -13,7 +13,6 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -92,9 +91,9 @@ def link_factory(profile_name: str | None, scenario: Any, seed: int):
 
 def open_process(
     args: argparse.Namespace, process: str, scenario_name: str, metadata: dict[str, str] | None = None
-) -> tuple[ZenohBus, McapLogger | None, threading.Event, Path | None]:
-    """(bus, recorder or None, stop event, output directory or None) for one process; `metadata`
-    is added to the log's (scenario, seed)."""
+) -> tuple[ZenohBus, McapLogger | None, StopFlag, Path | None]:
+    """(bus, recorder or None, stop flag (`StopFlag`: SIGINT/SIGTERM set it), output directory or
+    None) for one process; `metadata` is added to the log's (scenario, seed)."""
     zcfg = (zenoh_config(file=args.zenoh_config) if args.zenoh_config
             else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()))
     out = Path(args.out) if args.out else None
@@ -112,10 +111,50 @@ def open_process(
         print(f"{process}: SCHED_FIFO {prio}" if ok else
               f"{process}: SCHED_FIFO {prio} refused (needs root or CAP_SYS_NICE); normal scheduling", flush=True)
     bus = open_bus(args.vehicle_id, process, zcfg, parse_cpus(getattr(args, "zenoh_cpus", None), "--zenoh-cpus"))
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    return bus, rec, stop, out
+    return bus, rec, stop_on_signals(), out
+
+
+class StopFlag:
+    """A stop request a signal handler may set: `set()` is one attribute store, no lock.
+
+    `threading.Event.set` takes its Condition's lock; a second signal arriving while the first
+    handler holds it runs the handler again inside it, which blocks on that same lock for ever
+    (two quick Ctrl-Cs hung a process: QA, py-spy Event.set -> handler -> Event.set). The reads
+    are an Event's: `is_set()`, and `wait(timeout)`, which polls every `POLL_S` (a sleep the
+    signal interrupts, its handler run, the sleep resumed) and needs no lock either."""
+
+    POLL_S = 0.02
+    __slots__ = ("_set",)
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        end = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        while not self._set:
+            left = self.POLL_S if end is None else min(self.POLL_S, end - time.monotonic())
+            if left <= 0:
+                break
+            time.sleep(left)
+        return self._set
+
+
+def stop_on_signals(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> StopFlag:
+    """A `StopFlag` that SIGINT and SIGTERM set (from the main thread: Python's rule)."""
+    stop = StopFlag()
+
+    def handler(signum: int, frame: Any) -> None:  # no lock, no I/O: safe when re-entered
+        stop.set()
+
+    for sig in signals:
+        signal.signal(sig, handler)
+    return stop
 
 
 def parse_cpus(text: str | None, what: str) -> set[int] | None:

@@ -873,7 +873,9 @@ def run(args: argparse.Namespace) -> int:
         last[:] = (t, wall)
 
     dash = None if args.headless else open_dashboard(out, args)
-    stop = threading.Event()
+    from geol1.protocols.shell import StopFlag
+
+    stop = StopFlag()  # (lock-free: an Event's set() in a handler deadlocked on a second signal)
     # SIGTERM (kill, timeout, a service manager) stops the run like Ctrl-C: every process stopped,
     # logs finished (it once left the three processes flying on)
     old_term = signal.signal(signal.SIGTERM, lambda *_: stop.set())

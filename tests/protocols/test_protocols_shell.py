@@ -1,11 +1,20 @@
-"""The process shells' shared flags (protocols.shell): --key and its loader."""
+"""The process shells' shared pieces (protocols.shell): --key and its loader, the signal stop flag."""
 
 import argparse
 import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
 
 import pytest
+from proto_util import free_port
 
-from geol1.protocols.shell import add_process_arguments, signing_key
+from geol1.protocols.shell import StopFlag, add_process_arguments, signing_key
+from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
 
 
 def _args(*argv):
@@ -41,3 +50,48 @@ def test_bad_key_file_names_the_flag(tmp_path, make):
     with pytest.raises(ValueError) as e:
         signing_key(_args("--key", str(f)))
     assert str(e.value).startswith(f"--key {f}: ")
+
+
+# ---- signals: a process hammered with SIGINT/SIGTERM stops, its log closed ------------------
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@pytest.mark.parametrize("sigs", [(signal.SIGINT,), (signal.SIGINT, signal.SIGTERM)])
+def test_signal_storm_stops_the_process(tmp_path, sigs):
+    """Many signals in a burst (two quick Ctrl-Cs, a supervisor's repeated SIGTERMs): the onboard
+    process ends (130) with its MCAP finished and its summary written. With a threading.Event
+    set in the handler, a signal arriving inside the first handler's Event.set re-entered its
+    Condition's lock and the process hung for ever (QA: 2 of 6 runs)."""
+    port = free_port()
+    seen = threading.Event()
+    bus = ZenohBus("sigq", "probe", zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        bus.watch_alive("geol1/sigq/onboard/alive", lambda k, alive: alive and seen.set())
+        p = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", "onboard", "--vehicle-id", "sigq",
+                              "--connect", f"tcp/127.0.0.1:{port}", "--duration", "5", "--out", str(tmp_path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert seen.wait(60), "the onboard never declared its liveliness token"
+            time.sleep(0.5)  # (its handlers are installed just after the token)
+            for i in range(300):
+                if p.poll() is not None:
+                    break
+                os.kill(p.pid, sigs[i % len(sigs)])
+            out, err = p.communicate(timeout=60)  # generous: a deadlock never ends
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    finally:
+        bus.close()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err, err
+    assert (tmp_path / "onboard.mcap").read_bytes().endswith(MCAP_MAGIC)  # the log was closed
+    assert json.loads((tmp_path / "onboard.json").read_text())
+
+
+def test_stop_flag_reads_like_an_event():
+    s = StopFlag()
+    assert not s.is_set() and s.wait(0.0) is False and s.wait(0.05) is False
+    s.set()
+    assert s.is_set() and s.wait() is True and s.wait(0.0) is True
