@@ -94,7 +94,8 @@ class GroundNode:
     """The ground shell: mocap in, setpoints out; `pump()` handles one mocap frame, never blocks."""
 
     def __init__(self, bus: Any, cfg: GroundConfig, vehicle: Vehicle, *, lockstep: bool, duration: float,
-                 link: Any = None, recorder: Any = None) -> None:
+                 link: Any = None, recorder: Any = None, key: Any = None) -> None:
+        """`key`: a codec.SigningKey (`--key`): the onboard-bound commands and setpoints are signed."""
         from geol1.ground import position as pos
         from geol1.ground import position_fast as pf
         from geol1.ground import velocity_filter as vf
@@ -116,7 +117,8 @@ class GroundNode:
         self.pc = pf.compile_gains(self.gains, vehicle, cfg.period * DT)
         self.fcfg = vf.config_from_dict(cfg.velocity_filter, "ground.velocity_filter")
         self.node = Node(bus, Codec(system_id=255, component_id=191))  # telemetry, start-up
-        self.ctl_codec = Codec(system_id=255, component_id=190)  # onboard-bound, numbered frames
+        # onboard-bound, numbered frames; with a signing key (`--key`) its commands and setpoints are signed
+        self.ctl_codec = Codec(system_id=255, component_id=190, key=key)
         self.seq = 0
         self.n_end = int(round(duration / DT))
         self.mocap_sub = self.node.subscribe("ATT_POS_MOCAP", "plant", latest=not lockstep)
@@ -364,16 +366,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from geol1.protocols.shell import close_process, end_code, link_factory, open_process, watch_peer
+    from geol1.protocols.codec import SigningKey
+    from geol1.protocols.shell import close_process, end_code, link_factory, open_process, signing_key, watch_peer
 
     from geol1.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     cfg = config_from_dict(sc.section("ground"))
     duration = sc.duration if args.duration is None else args.duration
+    secret = signing_key(args)
     bus, rec, stop, out = open_process(args, "ground", sc.name)
     node = GroundNode(bus, cfg, sc.vehicle, lockstep=args.lockstep, duration=duration,
-                      link=link_factory(args.link, sc, args.seed)[1], recorder=rec)
+                      link=link_factory(args.link, sc, args.seed)[1], recorder=rec,
+                      key=None if secret is None else SigningKey(secret))
     try:
         last = 0.0
         t_wait0 = next_note = time.monotonic()

@@ -724,7 +724,7 @@ class OnboardNode:
 
     def __init__(self, bus: Any, cfg: OnboardConfig, vehicle: Vehicle, *, lockstep: bool,
                  link: Any = None, recorder: Any = None, truth_attitude: bool = False,
-                 codec: Any = None, ground_period: int = GROUND_PERIOD) -> None:
+                 codec: Any = None, ground_period: int = GROUND_PERIOD, key: Any = None) -> None:
         # the scenario's [ground] period (ticks): the lockstep waits for the ground's frames of
         # each of its ticks (QA: a ground at period 12 or 16 stalled every lockstep run)
         self.ground_period = int(ground_period)
@@ -736,6 +736,14 @@ class OnboardNode:
         self._text_id = 0  # STATUSTEXT id of the last chunked text (1..65535)
         self._heard: set[str] = set()  # start-up: processes whose HEARTBEAT arrived
         self.node = Node(bus, codec or Codec(system_id=1, component_id=1))
+        # with a signing key (`--key`, codec.SigningKey): the ground's and the GCS's commands and
+        # setpoints are received through signing codecs, which require them signed (codec.SIGNED_MSGS).
+        # One codec per key: MAVLink's replay check wants each sender's timestamps in order, which
+        # holds per key (an ordered stream) but not across keys (a command signed before a setpoint
+        # of the same tick was read after it: "replayed"). They only decode (this process's frames
+        # keep one sequence); the plant's IMU keeps the fast unsigned path.
+        def rx_node():
+            return self.node if key is None else Node(bus, Codec(system_id=1, component_id=1, key=key))
         self.cfg = cfg
         self.vehicle = vehicle
         self.lockstep = lockstep
@@ -754,7 +762,7 @@ class OnboardNode:
                 raise ValueError("lockstep needs a link emulator (the ideal profile at least)")
             if lk is not None:
                 self.links.append(lk)
-            s = self.node.subscribe(name, "ground", latest=latest, link=lk)
+            s = rx_node().subscribe(name, "ground", latest=latest, link=lk)
             s.sub.clock = self.clock
             return s
 
@@ -765,7 +773,7 @@ class OnboardNode:
         self.lookahead_ticks = min((lk.profile.delay_ms for lk in self.links), default=0.0) * 1e-3 / DT
         self.ground_held_ticks = 0  # lockstep ticks that had to wait for the ground's frames
         self._held_tick = -1
-        self.gcs_cmd_sub = self.node.subscribe("COMMAND_LONG", "gcs", latest=False)
+        self.gcs_cmd_sub = rx_node().subscribe("COMMAND_LONG", "gcs", latest=False)
         self.truth_sub = self.node.subscribe("HIL_STATE_QUATERNION", "plant", latest=False) if truth_attitude else None
         self.hb_sub = self.node.subscribe("HEARTBEAT", "*", latest=False, bound=HB_BOUND)
         self._truth: dict[int, tuple] = {}
@@ -1129,7 +1137,8 @@ def link_factory(profile_name: str | None, scenario: Any, seed: int):
 
 def run(args: argparse.Namespace) -> int:
 
-    from geol1.protocols.shell import close_process, open_process
+    from geol1.protocols.codec import SigningKey
+    from geol1.protocols.shell import close_process, open_process, signing_key
 
     from geol1.scenario import load_scenario
 
@@ -1144,10 +1153,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_dict(raw)
     _, links = link_factory(args.link, sc, args.seed)
     duration = sc.duration if args.duration is None else args.duration
+    secret = signing_key(args)
     bus, rec, stop, out = open_process(args, "onboard", sc.name)
     node = OnboardNode(bus, cfg, sc.vehicle, lockstep=args.lockstep, link=links, recorder=rec,
                        truth_attitude=args.truth_attitude,
-                       ground_period=int(sc.section("ground").get("period", OnboardNode.GROUND_PERIOD)))
+                       ground_period=int(sc.section("ground").get("period", OnboardNode.GROUND_PERIOD)),
+                       key=None if secret is None else SigningKey(secret))
     rc = 0
     try:
         rc = run_loop(node, duration, stop)

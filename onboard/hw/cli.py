@@ -64,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
     if args.controller:
         raw["controller"] = args.controller
     cfg = config_from_dict(raw)
+    from geol1.protocols.codec import SigningKey
+    from geol1.protocols.shell import signing_key
+
+    secret = signing_key(args)  # (before the board starts: a bad key file stops nothing half-way)
     from geol1.config import ConfigError
     from geol1.onboard.hw.chip import ProbeError
 
@@ -100,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
     _, links = link_factory(args.link, sc, args.seed)
     duration = 1e9 if args.duration is None or not math.isfinite(args.duration) else args.duration
     bus, rec, stop, out = open_process(args, "onboard", sc.name, metadata={"hw": "navio2"})
-    node = OnboardNode(bus, cfg, sc.vehicle, lockstep=False, link=links, recorder=rec)
+    node = OnboardNode(bus, cfg, sc.vehicle, lockstep=False, link=links, recorder=rec,
+                       key=None if secret is None else SigningKey(secret))
     node.backend = backend
     try:
         return run_loop(node, duration, stop)

@@ -1,0 +1,68 @@
+"""MAVLink 2 signing between the processes (`--key FILE`): the ground signs its commands and
+setpoints, the onboard requires them signed (codec.SIGNED_MSGS). QA: signing existed only in the
+library; every process accepted an unsigned kill from any Zenoh peer. Real nodes over the
+in-process bus; the test plays the sensors (IMU, mocap) at 1 kHz / 250 Hz."""
+
+from __future__ import annotations
+
+from geol1.frames import G
+from geol1.ground.node import GroundNode
+from geol1.ground.node import config_from_dict as ground_cfg
+from geol1.onboard.node import OnboardNode
+from geol1.onboard.node import config_from_dict as onboard_cfg
+from geol1.protocols import mavlink_geol1 as dialect
+from geol1.protocols.bus import InProcNetwork, SimClock
+from geol1.protocols.codec import Codec, SigningKey
+from geol1.scenario import load_scenario
+
+KEY = SigningKey(bytes(range(32)))
+OTHER = SigningKey(bytes(range(1, 33)))
+KILL = dialect.MAVLink_command_long_message(1, 1, 400, 0, 0.0, 21196, 0, 0, 0, 0, 0)
+
+
+def _fly(onboard_key, ground_key, n=600, gcs_frames=()):
+    sc = load_scenario("hover")
+    net = InProcNetwork(SimClock())
+    onboard = OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(sc.section("onboard")), sc.vehicle,
+                          lockstep=False, key=onboard_key)
+    ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle,
+                        lockstep=False, duration=60.0, key=ground_key)
+    sensors, gcs = net.bus("quad0", "plant"), net.bus("quad0", "gcs")
+    codec = Codec(1, 200)
+    for i in range(1, n):
+        t = i * 1e-3
+        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
+            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        if i % 4 == 0:
+            sensors.publish(sensors.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
+                i * 1000, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, -1.5, [0.0] * 21)), t)
+        for at, frame in gcs_frames:
+            if at == i:
+                gcs.publish(gcs.key("COMMAND_LONG"), frame, t)
+        ground.pump()
+        onboard.pump()
+    return onboard
+
+
+def test_signed_ground_flies_and_an_unsigned_kill_is_rejected():
+    unsigned = Codec(255, 190).encode(KILL)
+    wrong_key = Codec(255, 190, key=OTHER).encode(KILL)
+    ob = _fly(KEY, KEY, gcs_frames=[(300, unsigned), (320, wrong_key)])
+    assert ob.core.sm.state.name == "FLYING"  # armed and took off on the signed command and setpoints
+    rx = ob.summary()["gcs_command_rx"]
+    assert rx["unsigned"] == 1 and rx["bad_signature"] == 1 and rx["delivered"] == 0
+    ob = _fly(KEY, KEY, gcs_frames=[(300, Codec(255, 190, key=KEY).encode(KILL))])
+    assert ob.core.sm.state.name == "DISARMED"  # the same kill, signed, is obeyed
+
+
+def test_an_unsigned_ground_is_not_obeyed_by_a_signing_onboard():
+    ob = _fly(KEY, None)
+    assert ob.core.sm.state.name == "DISARMED"  # its arm command was refused
+    s = ob.summary()
+    assert s["command_rx"]["unsigned"] >= 1 and s["setpoint_rx"]["unsigned"] > 0
+    assert s["setpoint_rx"]["delivered"] == 0
+
+
+def test_without_a_key_nothing_is_required():
+    ob = _fly(None, None, gcs_frames=[(300, Codec(255, 190).encode(KILL))])
+    assert ob.core.sm.state.name == "DISARMED"  # the kill (unsigned, no key configured) is obeyed
