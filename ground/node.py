@@ -25,6 +25,7 @@ readable function; ~40 us per 125 Hz tick here instead of ~300 us.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass, field
 from math import isfinite
@@ -148,6 +149,7 @@ class GroundNode:
         self.onboard_hb_t: float | None = None  # ground time (s) of the onboard's last HEARTBEAT
         self.onboard_silent = False
         self.events: list[str] = []
+        self.say: Any = None  # the process shell's stderr printer: events said as they happen (QA: silent)
         self.onboard_msgs: list[str] = []
         self.peers = 0
         self.j = -1
@@ -162,20 +164,25 @@ class GroundNode:
                                               "STATUSTEXT", "HEARTBEAT", "TIMESYNC")}
         bus.watch_alive(f"geol1/{bus.vehicle}/onboard/alive", self._on_alive)
 
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        if self.say is not None:
+            self.say(f"ground: {text}")
+
     def _sim_clock(self) -> float:
         return self.t_now
 
     def _on_alive(self, key: str, alive: bool) -> None:
         if alive:
             if self.onboard_seen and not self.onboard_alive:
-                self.events.append(f"{self.t_now:.3f} onboard back: resuming setpoints")
+                self._event(f"{self.t_now:.3f} onboard back: resuming setpoints")
             self.onboard_seen = True
             self.onboard_alive = True
         elif self.onboard_seen and self.onboard_alive:
             if self.done or self.t_now >= (self.n_end - self.cfg.period) * DT:
                 return  # the onboard finished its run first: a normal shutdown
             self.onboard_alive = False
-            self.events.append(f"{self.t_now:.3f} onboard liveliness lost: setpoints stopped")
+            self._event(f"{self.t_now:.3f} onboard liveliness lost: setpoints stopped")
             try:
                 self._pub_tel(self.M.MAVLink_statustext_message(2, b"ground: onboard lost, setpoints stopped", 0, 0),
                               self.t_now)
@@ -234,13 +241,13 @@ class GroundNode:
                 self.onboard_hb_t = self.t_now
                 if self.onboard_silent:
                     self.onboard_silent = False
-                    self.events.append(f"{self.t_now:.3f} onboard heard again")
+                    self._event(f"{self.t_now:.3f} onboard heard again")
                     self._pub_tel(self.M.MAVLink_statustext_message(6, b"ground: onboard heard again", 0, 0), self.t_now)
         if self.onboard_hb_t is None or self.onboard_silent:
             return
         if self.t_now - self.onboard_hb_t > self.cfg.onboard_silent_after and not self.done:
             self.onboard_silent = True
-            self.events.append(f"{self.t_now:.3f} onboard silent: no HEARTBEAT for "
+            self._event(f"{self.t_now:.3f} onboard silent: no HEARTBEAT for "
                                f"{self.t_now - self.onboard_hb_t:.1f} s")
             self._pub_tel(self.M.MAVLink_statustext_message(
                 2, b"ground: onboard silent (no heartbeat)", 0, 0), self.t_now)
@@ -271,7 +278,7 @@ class GroundNode:
         us = int(m.time_usec)
         verdict = self.mocap_gate.admit(us)
         if verdict == RESYNC:  # the frames ran behind a future-stamped one: follow them, filter anew
-            self.events.append(f"{self.t_now:.3f} mocap times went back: following the stream again")
+            self._event(f"{self.t_now:.3f} mocap times went back: following the stream again")
             self.fs = self.vf.entries_from(self.vf.filter_init())
         if verdict != STALE:
             x = (float(m.x), float(m.y), float(m.z))
@@ -329,7 +336,7 @@ class GroundNode:
         F, Om, dOm = sp.F, sp.Omega_d, sp.dOmega_d
         if not isfinite(F[0] + F[1] + F[2] + Om[0] + Om[1] + Om[2] + dOm[0] + dOm[1] + dOm[2]) and not all(
                 isfinite(a) for a in (*F, *Om, *dOm)):
-            self.events.append(f"{t:.3f} non-finite setpoint not sent")
+            self._event(f"{t:.3f} non-finite setpoint not sent")
             return
         self._pub_ctl_fields(M.MAVLink_geol1_thrust_setpoint_message, t,
                              j * 1000, self.sp_seq, F, sp.psi, Om, [_clip4(a) for a in dOm],
@@ -379,6 +386,7 @@ def run(args: argparse.Namespace) -> int:
     node = GroundNode(bus, cfg, sc.vehicle, lockstep=args.lockstep, duration=duration,
                       link=link_factory(args.link, sc, args.seed)[1], recorder=rec,
                       key=None if secret is None else SigningKey(secret))
+    node.say = lambda text: print(text, file=sys.stderr, flush=True)
     try:
         last = 0.0
         t_wait0 = next_note = time.monotonic()

@@ -676,6 +676,7 @@ def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
         out = procs["plant"].stdout.read()
         assert rc["plant"] == 3 and "the onboard went away" in out, out[-2000:]
         assert rc["ground"] == 3
+        assert "onboard liveliness lost" in procs["ground"].stdout.read()  # said as it happened (QA: silent)
         assert (tmp_path / "plant" / "plant.json").exists()  # its log and summary were finished
     finally:
         for p in procs.values():
