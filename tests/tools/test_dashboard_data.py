@@ -366,3 +366,24 @@ def test_a_250_hz_topic_keeps_every_sample_at_the_default_max_rate(tmp_path, t0_
     for i in range(0, 1000, 4):
         buf.add(f"{K}/plant/LOCAL_POSITION_NED", (t0_ns + i * 1_000_000) * 1e-9, {"x": float(i)})
     assert len(buf.arrays()[f"{K}/plant/LOCAL_POSITION_NED"]["t"]) == 250
+
+
+def test_deadline_misses_are_per_process_and_labeled():
+    """QA: plant + onboard deadline misses were summed into one unlabeled figure."""
+    t = np.array([0.0, 1.0, 2.0])
+    topics = {
+        f"{K}/plant/GEOL1_LOOP_TIMING": {"t": t, "process": np.array(["plant"] * 3, dtype=object),
+                                         "period_p99_us": np.full(3, 1100.0),
+                                         "deadline_misses": np.array([0.0, 5.0, 9.0])},
+        f"{K}/onboard/GEOL1_LOOP_TIMING": {"t": t + 0.5, "process": np.array(["onboard"] * 3, dtype=object),
+                                           "period_p99_us": np.full(3, 1000.0),
+                                           "deadline_misses": np.array([0.0, 0.0, 1.0])},
+    }
+    fd = flight_from_topics(topics)
+    assert sorted(fd.deadline_misses) == ["onboard", "plant"]
+    s = fd.summary()
+    assert s["deadline_misses_plant"] == 9 and s["deadline_misses_onboard"] == 1
+    assert "deadline_misses" not in s
+    timing = next(p for p in fd.plots() if p.key == "timing")
+    labels = [x.label for x in timing.series]
+    assert "deadline misses, plant" in labels and "deadline misses, onboard" in labels

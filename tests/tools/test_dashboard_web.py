@@ -227,6 +227,52 @@ def test_a_damaged_chunk_is_named_on_the_page(flight_log, tmp_path):
     assert f"damaged log: {name}: chunk " in md and f"{lost} messages lost" in md, md
 
 
+def test_summary_shows_a_small_psi_and_deadline_misses_per_process(flight_log, tmp_path):
+    """QA: Ψ printed as 0.0000 (fixed .4f) and "deadline misses" was plant + onboard summed,
+    unlabeled. A real run's log merged with GEOL1_LOOP_TIMING of two processes, served."""
+    from geol1.protocols.codec import Codec
+    from geol1.protocols.mcap_log import McapLogger, merge
+
+    c = Codec()
+    timing = tmp_path / "timing.mcap"
+    lg = McapLogger(timing, timer=False, poses=False)
+    for i in range(3):
+        t = (i + 1) * 500_000_000
+        for proc, misses in (("plant", 7 * i), ("onboard", i)):
+            lg.record(f"geol1/quad0/{proc}/GEOL1_LOOP_TIMING",
+                      c.pack("GEOL1_LOOP_TIMING", time_usec=t // 1000, process=proc.encode(), rate_hz=1000,
+                             ticks=1000 * i, deadline_misses=misses, period_p50_us=1000, period_p99_us=1100),
+                      t, t)
+    lg.close()
+    (tmp_path / "m").mkdir()
+    merged = tmp_path / "m" / "flight.mcap"
+    merge([*sorted(flight_log.glob("*.mcap")), timing], merged)
+    fd = source.load_log(merged)
+    s = fd.summary()
+    assert s["deadline_misses_plant"] == 14 and s["deadline_misses_onboard"] == 2
+    assert s["psi_mean"] < 0.05  # an L1 flight: "0.0000"-small at .4f
+    srv = Served(merged)
+    try:
+        srv.wait_ready()
+
+        async def check() -> str:
+            async with ViserClient(srv.url) as c:
+                assert await c.until(
+                    lambda st: any("figure (whole log)" in str(g["props"].get("_markdown", ""))
+                                   for g in st.gui.values()),
+                    timeout=30,
+                )
+                return next(str(g["props"]["_markdown"]) for g in c.state.gui.values()
+                            if "figure (whole log)" in str(g["props"].get("_markdown", "")))
+
+        md = asyncio.run(check())
+    finally:
+        srv.stop()
+    psi_row = next(line for line in md.splitlines() if line.startswith("| Ψ |"))
+    assert psi_row == f"| Ψ | {s['psi_mean']:.3g} | {s['psi_std']:.3g} | {s['psi_max']:.3g} |"
+    assert "deadline misses (count) onboard 2, plant 14" in md, md
+
+
 @pytest.mark.skipif(
     chromium_path() is None, reason="no chromium (apt-get install -y chromium; .ci/run does)"
 )

@@ -59,6 +59,12 @@ def plot_arrays(grid: np.ndarray, ys: tuple[np.ndarray, ...]) -> tuple[np.ndarra
     return out
 
 
+def fig(v: float) -> str:
+    """A summary figure to 3 significant digits, as `geol1 sil`'s table (QA: Ψ of an L1 hover,
+    ~4e-5, printed as 0.0000 in a fixed .4f)."""
+    return f"{v:.3g}"
+
+
 def playhead_axes(t_rel: float) -> tuple[dict, ...]:
     """uPlot axes: x, y, and the playhead — an x-scale axis whose single split at ``t_rel`` (s)
     draws one vertical grid line across the chart."""
@@ -505,21 +511,28 @@ class Dashboard:
         for key, name in (("pos_err", "‖x − x_d‖ [m]"), ("psi", "Ψ")):
             if f"{key}_mean" in s:
                 rows.append(
-                    f"| {name} | {s[key + '_mean']:.4f} | {s[key + '_std']:.4f} "
-                    f"| {s[key + '_max']:.4f} |"
+                    f"| {name} | {fig(s[key + '_mean'])} | {fig(s[key + '_std'])} "
+                    f"| {fig(s[key + '_max'])} |"
                 )
         run = self.fd.run_summary
         for key, name in (("pos_err", "‖x − x_d‖ [m]"), ("psi", "Ψ")):
             m, sd = run.get(f"{key}_mean"), run.get(f"{key}_std")
             if isinstance(m, (int, float)) and isinstance(sd, (int, float)):
                 mx = run.get(f"{key}_max")
-                mx_s = f"{mx:.4f}" if isinstance(mx, (int, float)) else "—"
-                rows.append(f"| {name}, run summary | {m:.4f} | {sd:.4f} | {mx_s} |")
+                mx_s = fig(mx) if isinstance(mx, (int, float)) else "—"
+                rows.append(f"| {name}, run summary | {fig(m)} | {fig(sd)} | {mx_s} |")
         extra = [f"duration {s['duration_s']:.2f} s"]
         if "link_dropped" in s:
             extra.append(f"frames dropped or overwritten (GEOL1_LINK_STATS) {s['link_dropped']:.0f}")
-        if "deadline_misses" in s:
-            extra.append(f"deadline misses {s['deadline_misses']:.0f}")
+        misses = [(k[len("deadline_misses_"):], v) for k, v in s.items() if k.startswith("deadline_misses_")]
+        if misses:  # per process, as GEOL1_LOOP_TIMING counts them (QA: summed, unlabeled)
+            extra.append("deadline misses (count) " + ", ".join(f"{p} {v:.0f}" for p, v in misses))
+        ratios = [(p, run.get(k)) for p, k in (("plant", "deadline_miss_ratio"),
+                                                ("onboard", "onboard_deadline_miss_ratio"))]
+        ratios = [(p, r) for p, r in ratios if isinstance(r, (int, float))]
+        if ratios:  # summary.json's figures are ratios of ticks
+            extra.append("deadline miss ratio (run summary) "
+                         + ", ".join(f"{p} {100 * r:.2g} %" for p, r in ratios))
         extra.append(f"failsafe events {s['failsafe_events']:.0f}")
         for k in ("scenario", "controller", "link"):
             if isinstance(run.get(k), str):

@@ -319,7 +319,7 @@ class FlightData:
     link_delay: Signal | None = None  # ms
     link_drops: Signal | None = None  # cumulative count
     loop_dt: Signal | None = None  # onboard loop period or jitter, us
-    deadline_miss: Signal | None = None  # cumulative count
+    deadline_miss: Signal | None = None  # cumulative count: the onboard's (else the one process)
     events: list[Event] = field(default_factory=list)
     status: list[Event] = field(default_factory=list)
     t_start: float = 0.0
@@ -334,6 +334,9 @@ class FlightData:
     m_g: float = 1.129 * 9.81  # hover thrust for the arrow scale, N
     link_delays: dict[str, Signal] = field(default_factory=dict)  # p99 delay per link, ms
     loop_periods: dict[str, Signal] = field(default_factory=dict)  # p99 period per process, us
+    #: cumulative deadline misses per process (GEOL1_LOOP_TIMING; QA: plant + onboard summed,
+    #: unlabeled, disagreed with summary.json's per-process ratios)
+    deadline_misses: dict[str, Signal] = field(default_factory=dict)
 
     def signals(self) -> dict[str, Signal]:
         return {k: v for k, v in vars(self).items() if isinstance(v, Signal)}
@@ -432,7 +435,12 @@ class FlightData:
                 ps(f"{k} [µs]", v, C[(i + 2) % 6], peak=True)
                 for i, (k, v) in enumerate(list(periods.items())[:3])
             ),
-            ps("deadline misses", self.deadline_miss, C[0], peak=True),
+            *(
+                ps(f"deadline misses, {k}" if k else "deadline misses", v, C[(i + 5) % 6], peak=True)
+                for i, (k, v) in enumerate(
+                    list((self.deadline_misses or {"": self.deadline_miss}).items())[:3]
+                )
+            ),
         )
         return out
 
@@ -455,8 +463,8 @@ class FlightData:
                 out[f"{name}_max"] = float(np.max(sig.y))
         if self.link_drops is not None:
             out["link_dropped"] = float(self.link_drops.y[-1])
-        if self.deadline_miss is not None:
-            out["deadline_misses"] = float(self.deadline_miss.y[-1])
+        for proc, sig in self.deadline_misses.items():  # per process, never summed
+            out[f"deadline_misses_{proc}"] = float(sig.y[-1])
         out["failsafe_events"] = float(sum(1 for e in self.events if e.kind == "failsafe"))
         return out
 
@@ -672,7 +680,7 @@ def flight_from_topics(topics: Topics, *, source: str = "", m_g: float | None = 
     kw["link_drops"] = _sum_of_latest(drops)
 
     loop: dict[str, Signal] = {}
-    misses: list[Signal] = []
+    misses: dict[str, Signal] = {}
     for topic in sorted(topics):
         if msg_name(topic) != "GEOL1_LOOP_TIMING":
             continue
@@ -686,9 +694,11 @@ def flight_from_topics(topics: Topics, *, source: str = "", m_g: float | None = 
                     loop[proc or process_name(topic)] = s
             m = field_of(sub, "deadline_misses")
             if m is not None:
-                misses.append(Signal.make(sub["t"], m))
+                s = Signal.make(sub["t"], m)
+                if s is not None:
+                    misses[proc or process_name(topic)] = s
     kw["loop_dt"] = loop.get("onboard") or (next(iter(loop.values())) if loop else None)
-    kw["deadline_miss"] = _sum_of_latest(misses)
+    kw["deadline_miss"] = misses.get("onboard") or (next(iter(misses.values())) if misses else None)
 
     # Psi from poses when the controller did not log it (eq:att_config_error)
     if kw["Psi"] is None and kw["R"] is not None and kw["R_d"] is not None:
@@ -700,6 +710,7 @@ def flight_from_topics(topics: Topics, *, source: str = "", m_g: float | None = 
     fd = FlightData(**kw, events=markers, status=status, source=source)  # type: ignore[arg-type]
     fd.link_delays = link_delay
     fd.loop_periods = loop
+    fd.deadline_misses = misses
     if m_g is not None and math.isfinite(m_g) and m_g > 0:
         fd.m_g = m_g
     return fd
