@@ -202,3 +202,20 @@ def test_follow_mode_picks_up_a_growing_run_directory(tmp_path_factory, tmp_path
     finally:
         out = srv.stop()
     assert "following" in out
+
+
+def test_serve_for_ends_a_dashboard_still_waiting_for_data(tmp_path):
+    """QA: `--serve-for` was ignored while the page waited for a first log (its deadline was
+    only set once data came): `--follow` of a directory that never gets a log served forever."""
+    import subprocess
+
+    from geol1.tools.dashboard.testing import geol1_cmd
+
+    empty = tmp_path / "run"
+    empty.mkdir()
+    r = subprocess.run(
+        [*geol1_cmd(), "dashboard", "--follow", str(empty), "--serve-for", "1", "--port", str(free_port())],
+        capture_output=True, text=True, timeout=120,  # (a hang guard, not a timing check)
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"--serve-for over before any data (waiting for logs in `{empty}`)" in r.stderr

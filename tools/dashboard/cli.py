@@ -137,13 +137,16 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    # --serve-for counts from here: waiting for data and decoding are serving too (QA: it was
+    # ignored while the page waited for a first sample, and the command never returned)
+    end = None if args.serve_for is None else time.monotonic() + args.serve_for
 
     bus = feed = follow = dash = None
     try:
         if loader is not None:
-            dash = _replay(server, loader, stop, url)
+            dash = _replay(server, loader, stop, url, end)
             if dash is None:
-                return 0 if stop.is_set() else 1
+                return 0 if stop.is_set() or _over(end) else 1
         elif args.demo:
             from geol1.tools.dashboard.data import flight_from_topics
             from geol1.tools.dashboard.demo import demo_topics
@@ -159,7 +162,9 @@ def run(args: argparse.Namespace) -> int:
                 pass
             follow = Follower(Path(args.follow))
             print(f"geol1 dashboard: {url}  (following {args.follow})", flush=True)
-            fd = _wait_for(server, f"waiting for logs in `{args.follow}` …", follow.poll, stop, 0.3)
+            fd = _wait_for(
+                server, f"waiting for logs in `{args.follow}` …", follow.poll, stop, 0.3, end
+            )
             if fd is None:
                 return 0
             dash = app.Dashboard(server, fd, live=True)
@@ -171,13 +176,12 @@ def run(args: argparse.Namespace) -> int:
             bus, feed, commands = _live_bus(args, app, source)
             print(f"geol1 dashboard: {url}  (live: vehicle {args.vehicle})", flush=True)
             fd = _wait_for(
-                server, "waiting for the first samples on the bus …", feed.flight, stop, 0.2
+                server, "waiting for the first samples on the bus …", feed.flight, stop, 0.2, end
             )
             if fd is None:
                 return 0
             dash = app.Dashboard(server, fd, live=True, commands=commands)
 
-        end = None if args.serve_for is None else time.monotonic() + args.serve_for
         tick = time.monotonic()
         while not stop.is_set() and (end is None or time.monotonic() < end):
             if feed is not None:
@@ -202,19 +206,28 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for(server, text, poll, stop, period):
-    """Show ``text`` until ``poll()`` returns a flight (or we are stopped)."""
+def _over(end: float | None) -> bool:
+    """Is the --serve-for deadline (a time.monotonic(); None: none) past?"""
+    return end is not None and time.monotonic() >= end
+
+
+def _wait_for(server, text, poll, stop, period, end=None):
+    """Show ``text`` until ``poll()`` returns a flight (None: we were stopped, or the
+    --serve-for deadline ``end`` passed first, which is said on stderr)."""
     note = server.gui.add_markdown(text)
     fd = None
-    while fd is None and not stop.is_set():
+    while fd is None and not stop.is_set() and not _over(end):
         fd = poll()
         if fd is None:
-            stop.wait(period)
+            stop.wait(period if end is None else max(0.0, min(period, end - time.monotonic())))
     note.remove()
+    if fd is None and not stop.is_set():
+        print(f"geol1 dashboard: --serve-for over before any data ({text.rstrip(' …')})",
+              file=sys.stderr, flush=True)
     return fd
 
 
-def _replay(server, loader, stop, url):
+def _replay(server, loader, stop, url, end=None):
     """Serve at once and fill the page in while the log decodes (a 160 s flight has ~10^6
     records and mcap's reader is pure Python); returns the Dashboard, None on failure."""
     from geol1.tools.dashboard import app, source
@@ -228,12 +241,15 @@ def _replay(server, loader, stop, url):
     )
     note = server.gui.add_markdown(f"decoding `{loader.label}` …")
     fd = None
-    while fd is None and not stop.is_set():
+    while fd is None and not stop.is_set() and not _over(end):
         loader.done.wait(0.3)
         fd = loader.flight()
         if loader.done.is_set() and fd is None:
             break
     note.remove()
+    if fd is None and _over(end) and not loader.done.is_set():
+        print(f"geol1 dashboard: --serve-for over while decoding `{loader.label}`", file=sys.stderr)
+        return None
     if fd is None:
         err = loader.error or ValueError(f"{loader.label}: no geol1 messages in this log")
         print(f"geol1 dashboard: {err}", file=sys.stderr)
@@ -241,7 +257,7 @@ def _replay(server, loader, stop, url):
     recover = None
     dash = app.Dashboard(server, fd, recover=None)
     period = 2.0  # partial rebuilds: each one re-derives the whole flight so far
-    while not loader.done.is_set() and not stop.is_set():
+    while not loader.done.is_set() and not stop.is_set() and not _over(end):
         dash.set_status(
             f"decoding … {fd.duration:.1f} s of flight so far, {loader.records} records"
         )
@@ -249,6 +265,10 @@ def _replay(server, loader, stop, url):
         if not loader.done.is_set():
             fd = loader.flight() or fd
             dash.set_flight(fd)
+    if not loader.done.is_set():  # stopped, or --serve-for over, mid-decode
+        print(f"geol1 dashboard: stopped while decoding `{loader.label}` ({loader.records} records read)",
+              file=sys.stderr)
+        return dash
     if loader.error is not None:
         print(f"geol1 dashboard: {loader.error}", file=sys.stderr)
     fd = loader.flight() or fd
