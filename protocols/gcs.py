@@ -1,19 +1,60 @@
 """GCS bridge: a standard ground station (MAVProxy, QGroundControl, any pymavlink client) over UDP.
 
 ``--gcs udp:127.0.0.1:14550`` sends to a GCS listening on that address (as PX4's ``udpout``);
-``--gcs udpin:0.0.0.0:14550`` listens and answers whoever spoke last. Forwarded to the GCS, as the
-bus carries them (MAVLink 2 frames, common.xml ids): HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION,
-LOCAL_POSITION_NED, SYS_STATUS, STATUSTEXT (`FORWARD`). From the GCS it accepts COMMAND_LONG
-MAV_CMD_COMPONENT_ARM_DISARM (arm, disarm; param2 = 21196 forces: kill) addressed to our system.
+``--gcs udpin:0.0.0.0:14550`` listens and answers whoever spoke last. A host that does not resolve,
+or a ``udpin`` address that cannot be bound, is a ValueError at construction (`check_target`, which
+`geol1 sil` calls before anything starts). Forwarded to the GCS, as the bus carries them (MAVLink 2
+frames, common.xml ids): HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, SYS_STATUS,
+STATUSTEXT (`FORWARD`).
+
+What the GCS sees is one coherent stream per sender (system, component):
+
+* every frame the bridge sends is re-sequenced per sender at the bridge (`reframe`: header
+  sequence, CRC and, for a signed frame, the signature with the bridge's key), so the GCS's
+  sequence counts what the bridge sent it: a gap is a datagram lost between bridge and GCS. The
+  bus frames' own sequences count every message of the sender (the plant's 1 kHz HIL_SENSOR
+  included) and arrive from several zenoh threads, so forwarded as they were they showed gaps
+  and reordering for almost every frame. A signed frame without the key passes unchanged;
+* HEARTBEAT: at most one per sender every `HB_MIN_INTERVAL_S` unless its content changed (the
+  processes' start-up heartbeats come at 50 Hz; in lockstep the 1 Hz of sim time is faster than
+  1 Hz of wall time);
+* the vehicle's HEARTBEAT is its autopilot's, the onboard process's (system 1, component 1): in
+  relay mode the bridge sends none of its own (`heartbeat_hz` = 0), so a GCS never gets two
+  contradicting heartbeats from one (system, component).
+
+From the GCS it accepts COMMAND_LONG addressed to our system (target_system 0 or `system_id`).
 Two ways to act on it:
 
 * local: the process gives `on_arm(arm, force) -> (accepted, text)`; the bridge answers
-  COMMAND_ACK (ACCEPTED / DENIED; other commands UNSUPPORTED) itself;
-* relay (no `on_arm`, `attach(bus)`): the bridge is the bus process ``gcs``; every COMMAND_LONG is
-  published unchanged on ``geol1/<vehicle>/gcs/COMMAND_LONG`` (so a GCS's signature is checked by
-  the onboard process itself) and the vehicle's COMMAND_ACKs on the bus go back to the GCS. With a signing `key`, commands
-must be signed (codec.SIGNED_MSGS) and what the bridge originates is signed; forwarded bus
-telemetry keeps its own framing. Bad datagrams are counted in `stats`, never raised.
+  MAV_CMD_COMPONENT_ARM_DISARM (param2 = 21196 forces: kill) with COMMAND_ACK ACCEPTED / DENIED
+  and every other command UNSUPPORTED itself;
+* relay (no `on_arm`, `attach(bus)`; what `geol1 sil --gcs` runs): the bridge is the bus process
+  ``gcs``; every COMMAND_LONG is published unchanged on ``geol1/<vehicle>/gcs/COMMAND_LONG`` (so a
+  GCS's signature is checked by the onboard process itself, which decides: arm, disarm, kill,
+  land, unsupported) and the vehicle's COMMAND_ACK for it goes back to the GCS. The bridge is a
+  router, not the command's target, so per the MAVLink command protocol
+  (https://mavlink.io/en/services/command.html) it adds no answer of its own while the onboard
+  decides: no MAV_RESULT_IN_PROGRESS (that is the target's report of a long-running command and
+  binds it to a final result; the onboard acks within one tick), and the GCS's own timeout and
+  resend (confirmation + 1) stay the protocol's delivery guarantee (a resend is relayed too).
+  Only two cases the bridge answers itself, as the vehicle (from `system_id`/`component_id`, the
+  ids a GCS matches an ack against), each with a STATUSTEXT saying why:
+  - before the onboard's loop runs (no HEARTBEAT of `system_id`/`component_id` published at a
+    time >= 0 yet; start-up heartbeats carry a negative time), MAV_RESULT_TEMPORARILY_REJECTED
+    ("should be fixed just by waiting ... retrying later should work"): the command is not
+    relayed, so it cannot act later, at the first tick, on a GCS that has stopped waiting;
+  - when the onboard's ack has not come `ack_timeout_s` after the first relay of that command,
+    MAV_RESULT_FAILED (there is no timeout result; FAILED is "any ... unexpected problem"). An
+    ack that arrives after that is not forwarded (counted `acks_unmatched`); the HEARTBEAT and
+    STATUSTEXT show what the vehicle did.
+  The onboard's acks carry target 0/0 and also answer the ground process's commands, so an ack
+  is forwarded only while a GCS command with its command id is pending (and the ack's target is
+  0 or that GCS's system).
+
+With a signing `key`, commands must be signed (codec.SIGNED_MSGS) and what the bridge originates
+is signed; forwarded bus telemetry keeps its own framing but for the sequence (above). Bad
+datagrams are counted in `stats` and the first one is said on stderr; send errors are counted
+(`send_errors`) and the first is said on stderr; `summary()` has every count.
 
 When no process on the bus publishes HEARTBEAT, `GcsBridge(heartbeat_hz=1)` sends its own so a
 GCS lists the vehicle (type quadrotor, armed flag from `armed()`).
@@ -21,19 +62,34 @@ GCS lists the vehicle (type quadrotor, armed flag from `armed()`).
 
 from __future__ import annotations
 
+import hashlib
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
 from geol1.protocols import keys
-from geol1.protocols.codec import SIGNED_MSGS, Codec, RxStats, SigningKey, dialect
+from geol1.protocols.codec import (
+    _EXTRA,
+    MSG_IDS,
+    SIGNED_MSGS,
+    Codec,
+    RxStats,
+    SigningKey,
+    _crc16,
+    dialect,
+    frame_intact,
+)
 
 FORWARD = ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "SYS_STATUS", "STATUSTEXT")
 MAV_CMD_COMPONENT_ARM_DISARM = dialect.MAV_CMD_COMPONENT_ARM_DISARM  # 400
 BRIDGE_MSGS = frozenset({"HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"})
 FORCE_MAGIC = 21196  # param2 of ARM_DISARM: force (arm without checks / disarm in flight = kill)
+ACK_TIMEOUT_S = 2.0  # s (wall): relay mode, the onboard's ack for a relayed command is this late: FAILED
+HB_MIN_INTERVAL_S = 0.9  # s (wall): forwarded HEARTBEATs of one sender, unless their content changed
+_SIGNED = dialect.MAVLINK_IFLAG_SIGNED
 
 
 def parse_target(url: str) -> tuple[str, str, int]:
@@ -48,62 +104,176 @@ def parse_target(url: str) -> tuple[str, str, int]:
     return ("in" if kind == "udpin" else "out"), host, p
 
 
+def resolve_target(url: str) -> tuple[str, str, int]:
+    """`parse_target` with the host resolved to an IPv4 address (ValueError if it does not)."""
+    mode, host, port = parse_target(url)
+    try:
+        return mode, socket.gethostbyname(host), port
+    except OSError as exc:
+        raise ValueError(f"--gcs {url}: cannot resolve host {host!r} ({exc.strerror or exc})") from None
+
+
+def check_target(url: str) -> tuple[str, str, int]:
+    """Everything `GcsBridge(url)` would reject, with nothing left open: the URL's form, the host
+    (resolved), and for ``udpin`` that the address can be bound now."""
+    mode, ip, port = resolve_target(url)
+    if mode == "in":
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((ip, port))
+            except OSError as exc:
+                raise ValueError(f"--gcs {url}: cannot listen on {ip}:{port} ({exc.strerror or exc})") from None
+    return mode, ip, port
+
+
+def reframe(frame: bytes, seq: int, secret: bytes | None = None) -> bytes | None:
+    """`frame` with header sequence `seq`: CRC recomputed and, for a signed frame, the signature
+    recomputed with `secret` (same link id and timestamp; MAVLink 2 signature = the first 6 bytes
+    of SHA-256(secret + header + payload + CRC + link id + timestamp)). None when `frame` is not
+    one intact MAVLink 2 frame of the dialect, or is signed and there is no `secret`."""
+    if not frame_intact(frame):
+        return None
+    signed = frame[2] & _SIGNED
+    if signed and secret is None:
+        return None
+    b = bytearray(frame)
+    b[4] = seq & 0xFF
+    end = 12 + b[1]
+    cls = MSG_IDS[b[7] | (b[8] << 8) | (b[9] << 16)]
+    b[end - 2:end] = _crc16(_EXTRA[cls.crc_extra], _crc16(bytes(b[1:end - 2]))).to_bytes(2, "little")
+    if signed:
+        b[end + 7:end + 13] = hashlib.sha256(secret + bytes(b[:end + 7])).digest()[:6]
+    return bytes(b)
+
+
 class GcsBridge:
     def __init__(self, target: str = "udp:127.0.0.1:14550", *, key: SigningKey | None = None,
                  codec: Codec | None = None,
                  on_arm: Callable[[bool, bool], tuple[bool, str]] | None = None,
                  armed: Callable[[], bool] | None = None, heartbeat_hz: float = 0.0,
-                 system_id: int = 1, component_id: int = 1) -> None:
-        self.mode, host, port = parse_target(target)
+                 system_id: int = 1, component_id: int = 1, ack_timeout_s: float = ACK_TIMEOUT_S) -> None:
+        self.target = target
+        self.mode, host, port = resolve_target(target)
         if codec is None:
             # with a key, the bridge signs what it originates (HEARTBEAT, COMMAND_ACK, STATUSTEXT)
             # and requires signed commands; bus telemetry is forwarded as it is
             codec = Codec(system_id, component_id, key=key, signed_msgs=SIGNED_MSGS | BRIDGE_MSGS)
         self.codec = codec
+        self._bus_codec = Codec(system_id, component_id)  # reads the bus's (unsigned) COMMAND_ACKs
+        self._secret = key.secret if key is not None else None
         self.system_id = system_id
         self.component_id = component_id
         self.on_arm = on_arm
         self.armed = armed
         self.heartbeat_hz = heartbeat_hz
+        self.ack_timeout_s = ack_timeout_s
         self.stats = RxStats()
-        self.commands: list[tuple[int, float, float, int]] = []  # (command, param1, param2, result)
+        self.commands: list[tuple[int, float, float, int | None]] = []  # (command, param1, param2, result)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if self.mode == "in":
-            self.sock.bind((host, port))
-            self.peer: tuple[str, int] | None = None
-        else:
-            self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-            self.peer = (host, port)
+        try:
+            if self.mode == "in":
+                self.sock.bind((host, port))
+                self.peer: tuple[str, int] | None = None
+            else:
+                self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+                self.peer = (host, port)
+        except OSError as exc:
+            self.sock.close()
+            raise ValueError(f"--gcs {target}: cannot bind {host}:{port} ({exc.strerror or exc})") from None
         self.sock.setblocking(False)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # codecs, pending commands, heartbeat filter
+        self._send_lock = threading.Lock()  # per-sender sequence and the socket's send order
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._subs: list[Any] = []
         self._relay: tuple[Any, str] | None = None
+        self._seq: dict[tuple[int, int], int] = {}
+        self._hb_last: dict[tuple[int, int], tuple[float, bytes]] = {}
+        # relay: command id -> (deadline (monotonic s), GCS system, GCS component, index in `commands`)
+        self._pending: dict[int, tuple[float, int, int, int]] = {}
+        self.vehicle_live = False  # relay: the onboard's loop runs (its HEARTBEAT at a time >= 0)
         self.sent = 0
+        self.send_errors = 0
+        self.last_send_error = ""
+        self.unsequenced = 0  # sent with their own sequence (signed without the key, or not intact)
+        self.heartbeats_dropped = 0  # HEARTBEATs within HB_MIN_INTERVAL_S of the sender's previous
         self.relayed = 0
+        self.acks_relayed = 0
+        self.acks_unmatched = 0  # the vehicle's acks for no pending GCS command (the ground's; late)
+        self.acks_timed_out = 0
+        self.rejected_not_ready = 0
 
     # ---- to the GCS ----
     def forward(self, frame: bytes) -> None:
-        """Send one MAVLink frame to the GCS (dropped silently until a udpin peer is known)."""
+        """Send one MAVLink frame to the GCS, re-sequenced for its sender (`reframe`); dropped
+        until a udpin peer is known. A send error is counted; the first is said on stderr."""
         peer = self.peer
         if peer is None:
             return
-        try:
-            self.sock.sendto(frame, peer)
-            self.sent += 1
-        except OSError:
-            pass
+        with self._send_lock:
+            sender = (frame[5], frame[6]) if len(frame) >= 12 else (0, 0)
+            seq = self._seq.get(sender, 0)
+            out = reframe(frame, seq, self._secret)
+            if out is None:
+                self.unsequenced += 1
+            else:
+                self._seq[sender] = (seq + 1) & 0xFF
+                frame = out
+            try:
+                self.sock.sendto(frame, peer)
+                self.sent += 1
+            except OSError as exc:
+                self.send_errors += 1
+                self.last_send_error = f"{type(exc).__name__}: {exc}"
+                if self.send_errors == 1:
+                    print(f"gcs: cannot send to {peer[0]}:{peer[1]} ({self.target}): {self.last_send_error}; "
+                          "further send errors are only counted (summary: gcs.send_errors)", file=sys.stderr, flush=True)
 
     def attach(self, bus: Any, vehicle: str | None = None) -> None:
         """Forward `FORWARD` messages of `vehicle` (default: the bus's) from any process; without
         `on_arm`, also relay GCS commands onto the bus and the vehicle's COMMAND_ACKs back."""
         v = vehicle or bus.vehicle
-        names = FORWARD if self.on_arm is not None else FORWARD + ("COMMAND_ACK",)
-        for name in names:
-            self._subs.append(bus.subscribe(keys.any_process(v, name), callback=lambda s: self.forward(s.frame)))
+        for name in FORWARD:
+            cb = self._on_heartbeat if name == "HEARTBEAT" else (lambda s: self.forward(s.frame))
+            self._subs.append(bus.subscribe(keys.any_process(v, name), callback=cb))
         if self.on_arm is None:
+            self._subs.append(bus.subscribe(keys.any_process(v, "COMMAND_ACK"), callback=self._on_ack))
             self._relay = (bus, keys.key(v, keys.GCS, "COMMAND_LONG"))
+
+    def _on_heartbeat(self, s: Any) -> None:
+        f = s.frame
+        if len(f) < 12:
+            return
+        sender = (f[5], f[6])
+        if sender == (self.system_id, self.component_id) and s.t_pub >= 0:
+            self.vehicle_live = True
+        now = time.monotonic()
+        body = f[10:12 + f[1] - 2]
+        with self._lock:
+            last = self._hb_last.get(sender)
+            if last is not None and last[1] == body and now - last[0] < HB_MIN_INTERVAL_S:
+                self.heartbeats_dropped += 1
+                return
+            self._hb_last[sender] = (now, body)
+        self.forward(f)
+
+    def _on_ack(self, s: Any) -> None:
+        with self._lock:
+            msg = self._bus_codec.decode(s.frame)
+            if msg is None:
+                return
+            p = self._pending.get(int(msg.command))
+            if p is None or msg.target_system not in (0, p[1]):
+                self.acks_unmatched += 1
+                return
+            if msg.result == dialect.MAV_RESULT_IN_PROGRESS:  # the target's own: it will end it
+                self._pending[int(msg.command)] = (time.monotonic() + self.ack_timeout_s, *p[1:])
+            else:
+                del self._pending[int(msg.command)]
+                c = self.commands[p[3]]
+                self.commands[p[3]] = (c[0], c[1], c[2], int(msg.result))
+            self.acks_relayed += 1
+        self.forward(s.frame)
 
     def send_heartbeat(self) -> None:
         armed = bool(self.armed()) if self.armed is not None else False
@@ -114,6 +284,16 @@ class GcsBridge:
                                 system_status=dialect.MAV_STATE_ACTIVE if armed else dialect.MAV_STATE_STANDBY,
                                 mavlink_version=3)
         self.forward(f)
+
+    def _answer(self, command: int, result: int, gcs_sys: int, gcs_comp: int, text: str = "") -> None:
+        """The bridge's own COMMAND_ACK (+ STATUSTEXT `text`), from `system_id`/`component_id`."""
+        with self._lock:
+            ack = self.codec.pack("COMMAND_ACK", command=command, result=result,
+                                  target_system=gcs_sys, target_component=gcs_comp)
+            st = self.codec.pack("STATUSTEXT", severity=dialect.MAV_SEVERITY_INFO, text=text[:50]) if text else None
+        self.forward(ack)
+        if st is not None:
+            self.forward(st)
 
     # ---- from the GCS ----
     def poll(self) -> int:
@@ -130,9 +310,13 @@ class GcsBridge:
                 self.peer = addr
             # a datagram may carry several frames (MAVProxy sends one per datagram; be lenient)
             for frame in _split_frames(data):
+                bad = self.stats.malformed_total + self.stats.rejected + self.stats.invalid
                 with self._lock:
                     msg = self.codec.decode(frame, self.stats)
                 if msg is None:
+                    if bad == 0:
+                        print(f"gcs: a bad datagram from {addr[0]}:{addr[1]} ({self.stats.last_error}); "
+                              "further ones are only counted (summary: gcs.rx)", file=sys.stderr, flush=True)
                     continue
                 self.stats.delivered += 1
                 n += 1
@@ -142,8 +326,18 @@ class GcsBridge:
     def _command(self, msg: Any, frame: bytes) -> None:
         if msg.target_system not in (0, self.system_id):
             return
+        cmd, src = int(msg.command), (msg.get_srcSystem(), msg.get_srcComponent())
         if self._relay is not None:
+            if not self.vehicle_live:
+                self.rejected_not_ready += 1
+                self.commands.append((cmd, msg.param1, msg.param2, dialect.MAV_RESULT_TEMPORARILY_REJECTED))
+                self._answer(cmd, dialect.MAV_RESULT_TEMPORARILY_REJECTED, *src, "vehicle starting: retry later")
+                return
             bus, key = self._relay
+            with self._lock:
+                if cmd not in self._pending:  # (a resend keeps the first relay's deadline)
+                    self.commands.append((cmd, msg.param1, msg.param2, None))
+                    self._pending[cmd] = (time.monotonic() + self.ack_timeout_s, *src, len(self.commands) - 1)
             bus.publish(key, frame)
             self.relayed += 1
             return
@@ -160,14 +354,35 @@ class GcsBridge:
                 except Exception as exc:  # the process's handler must not kill the bridge
                     ok, text = False, f"handler error: {type(exc).__name__}"
             result = dialect.MAV_RESULT_ACCEPTED if ok else dialect.MAV_RESULT_DENIED
-        self.commands.append((msg.command, msg.param1, msg.param2, result))
+        self.commands.append((cmd, msg.param1, msg.param2, result))
+        self._answer(cmd, result, *src, text)
+
+    def expire(self, now: float | None = None) -> int:
+        """Relay: answer FAILED for every command whose ack is overdue; returns how many."""
+        now = time.monotonic() if now is None else now
         with self._lock:
-            ack = self.codec.pack("COMMAND_ACK", command=msg.command, result=result,
-                                  target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())
-            st = self.codec.pack("STATUSTEXT", severity=dialect.MAV_SEVERITY_INFO, text=text[:50]) if text else None
-        self.forward(ack)
-        if st is not None:
-            self.forward(st)
+            due = [(c, p) for c, p in self._pending.items() if p[0] <= now]
+            for c, p in due:
+                del self._pending[c]
+                old = self.commands[p[3]]
+                self.commands[p[3]] = (old[0], old[1], old[2], dialect.MAV_RESULT_FAILED)
+        for c, p in due:
+            self.acks_timed_out += 1
+            self._answer(c, dialect.MAV_RESULT_FAILED, p[1], p[2], f"no ack from the vehicle in {self.ack_timeout_s:g} s")
+        return len(due)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts since start, JSON-ready (`geol1 sil` writes them to summary.json as ``gcs``)."""
+        results: dict[str, int] = {}
+        for c in self.commands:
+            name = "pending" if c[3] is None else dialect.enums["MAV_RESULT"][c[3]].name.removeprefix("MAV_RESULT_")
+            results[name] = results.get(name, 0) + 1
+        return {"target": self.target, "peer": f"{self.peer[0]}:{self.peer[1]}" if self.peer else None,
+                "sent": self.sent, "send_errors": self.send_errors, "last_send_error": self.last_send_error,
+                "unsequenced": self.unsequenced, "heartbeats_dropped": self.heartbeats_dropped,
+                "rx": self.stats.as_dict(), "commands": len(self.commands), "command_results": results,
+                "relayed": self.relayed, "acks_relayed": self.acks_relayed, "acks_unmatched": self.acks_unmatched,
+                "acks_timed_out": self.acks_timed_out, "rejected_not_ready": self.rejected_not_ready}
 
     # ---- background thread ----
     def start(self) -> GcsBridge:
@@ -193,6 +408,8 @@ class GcsBridge:
                 return
             if r:
                 self.poll()
+            if self._pending:
+                self.expire()
 
     def close(self) -> None:
         self._stop.set()
@@ -207,6 +424,17 @@ class GcsBridge:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def summary_line(d: dict[str, Any]) -> str:
+    """One line of `GcsBridge.summary()` for a run's printed summary."""
+    rx = d.get("rx", {})
+    bad = sum(int(rx.get(k, 0)) for k in ("malformed", "bad_crc", "unknown_id", "unsigned", "bad_signature",
+                                          "replayed", "invalid"))
+    res = ", ".join(f"{v} {k}" for k, v in sorted(d.get("command_results", {}).items()))
+    return (f"gcs {d.get('target')}: {d.get('sent', 0)} frames sent ({d.get('send_errors', 0)} send errors), "
+            f"{rx.get('delivered', 0)} received, {bad} bad; {d.get('commands', 0)} commands"
+            + (f" ({res})" if res else ""))
 
 
 def _split_frames(data: bytes) -> list[bytes]:

@@ -263,21 +263,12 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
 
 
 def start_gcs(url: str, bus: Any) -> Any:
-    """`--gcs URL`: forward telemetry to a ground station (protocols.gcs.GcsBridge) and pass its
-    arm/disarm/kill to the onboard as COMMAND_LONG on ``geol1/<vehicle>/gcs/COMMAND_LONG``."""
-    from geol1.protocols import mavlink_geol1 as d
-    from geol1.protocols.codec import Codec
+    """`--gcs URL`: forward telemetry to a ground station (protocols.gcs.GcsBridge, relay mode):
+    its COMMAND_LONGs go to the onboard on ``geol1/<vehicle>/gcs/COMMAND_LONG`` and the onboard's
+    COMMAND_ACKs back; no HEARTBEAT of the bridge's own (the onboard's is the vehicle's)."""
     from geol1.protocols.gcs import GcsBridge
 
-    codec = Codec(system_id=255, component_id=190)
-
-    def on_arm(arm: bool, force: bool) -> tuple[bool, str]:
-        msg = d.MAVLink_command_long_message(1, 1, 400, 0, 1.0 if arm else 0.0, 21196.0 if force else 0.0,
-                                             0, 0, 0, 0, 0)
-        bus.publish(bus.key("COMMAND_LONG"), codec.encode(msg))
-        return True, "sent to onboard"
-
-    bridge = GcsBridge(url, on_arm=on_arm, heartbeat_hz=1.0)
+    bridge = GcsBridge(url)
     bridge.attach(bus)
     return bridge.start()
 
@@ -496,6 +487,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         raise RuntimeError(f"SIL run stopped: {failure}\n" + "\n".join(tails))
     res: dict[str, Any] = {"wall_time_s": wall, "bus": "zenoh", "scenario": sc.name, "link": link_name,
                            "controller": ctl_name}
+    if bridge is not None:
+        res["gcs"] = bridge.summary()
     for n in ("plant", "onboard", "ground"):
         p = out / f"{n}.json"
         res[n] = json.loads(p.read_text()) if p.exists() else {}
@@ -709,6 +702,8 @@ def summarize(res: dict, out: Path | None, lockstep: bool) -> dict:
         ("onboard_setpoints", ob.get("setpoint_rx", {})), ("onboard_mocap", ob.get("mocap_rx", {})),
         ("onboard_gcs_commands", ob.get("gcs_command_rx", {})),
         ("ground_mocap", gr.get("mocap_rx", {})), ("plant_actuators", pl.get("actuator_rx", {})))}
+    if "gcs" in res:  # --gcs: the bridge's counts (protocols.gcs.GcsBridge.summary)
+        s["gcs"] = res["gcs"]
     if out is not None:  # strict JSON: a figure that could not be computed (no samples) is null
         (out / "summary.json").write_text(json.dumps(_json_safe(s), indent=1, allow_nan=False))
     return s
@@ -826,9 +821,9 @@ def check_run(args: argparse.Namespace) -> None:
         print("sil: --rt-priority applies to real time only (lockstep loops poll: SCHED_FIFO would starve "
               "zenoh's threads); ignored", file=sys.stderr)
     if args.gcs:
-        from geol1.protocols.gcs import parse_target
+        from geol1.protocols.gcs import check_target
 
-        parse_target(args.gcs)
+        check_target(args.gcs)  # the URL, its host resolved, a udpin address free to bind
     sc = load_scenario(args.scenario)
     raw = sc.section("onboard")
     if args.controller:
@@ -918,5 +913,9 @@ def run(args: argparse.Namespace) -> int:
         print("sil: interrupted; logs closed", file=sys.stderr)
         return 130
     print(table(s))
+    if s.get("gcs"):
+        from geol1.protocols.gcs import summary_line
+
+        print(f"sil: {summary_line(s['gcs'])}")
     print(f"sil: logs and summary in {out}/")
     return 0

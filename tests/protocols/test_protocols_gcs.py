@@ -146,10 +146,11 @@ def test_relay_mode_puts_gcs_commands_on_the_bus_and_returns_the_vehicles_ack():
     net = InProcNetwork(SimClock())
     onboard = Node(net.bus("quad0", "onboard"), Codec(1, 1))
     cmds = onboard.subscribe("COMMAND_LONG", "gcs", latest=False)
-    bridge = GcsBridge(f"udp:127.0.0.1:{port}", heartbeat_hz=20)
+    bridge = GcsBridge(f"udp:127.0.0.1:{port}")
     bridge.attach(net.bus("quad0", "gcs"))
     bridge.start()
     try:
+        onboard.send("HEARTBEAT", type=2, system_status=3, mavlink_version=3)  # the vehicle's loop runs
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         t0 = time.monotonic()
