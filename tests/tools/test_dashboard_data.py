@@ -387,3 +387,46 @@ def test_deadline_misses_are_per_process_and_labeled():
     timing = next(p for p in fd.plots() if p.key == "timing")
     labels = [x.label for x in timing.series]
     assert "deadline misses, plant" in labels and "deadline misses, onboard" in labels
+
+
+def test_state_changes_come_from_the_onboard_statustext_at_their_own_times():
+    """QA: the Events panel dated flight-state changes from the 1 Hz HEARTBEAT (up to 1 s late),
+    never showed ARMED -> FLYING, and called custom_mode (the peers bitmask) "mode 7"."""
+    from geol1.protocols.statustext import chunks
+
+    long_reason = "failsafe: FLYING -> FAILSAFE_HOLD (setpoint stream lost for 0.5 s while flying the circle)"
+    parts = chunks(long_reason, 7)  # (text, id, chunk_seq) as the onboard sends them
+    assert len(parts) > 1
+    texts = ["arm: DISARMED -> ARMED (arm command)", "takeoff: ARMED -> FLYING (setpoint received)",
+             "fault: FLYING -> FLYING (IMU fallback)"]
+    t_txt = [0.0123, 0.0125, 0.5] + [3.25] * len(parts)
+    topics = {
+        f"{K}/onboard/HEARTBEAT": {
+            "t": np.array([0.0, 1.0, 2.0, 3.0, 4.0]),
+            "base_mode": np.array([0, 128, 128, 128, 128]),
+            "system_status": np.array([3, 4, 4, 4, 4]),
+            "custom_mode": np.array([7, 7, 5, 7, 7]),  # peers come and go: no state change
+        },
+        f"{K}/onboard/STATUSTEXT": {
+            "t": np.array(t_txt),
+            "severity": np.array([6, 6, 4] + [2] * len(parts)),
+            "text": np.array(texts + [p[0] for p in parts], dtype=object),
+            "id": np.array([0, 0, 0] + [p[1] for p in parts]),
+            "chunk_seq": np.array([0, 0, 0] + [p[2] for p in parts]),
+        },
+    }
+    markers, status = events_of(topics)
+    assert [(e.kind, e.t) for e in markers] == [("state", 0.0123), ("state", 0.0125), ("failsafe", 3.25)]
+    assert markers[0].text == "[onboard] DISARMED → ARMED: arm (arm command)"
+    assert markers[1].text == "[onboard] ARMED → FLYING: takeoff (setpoint received)"
+    assert "FLYING → FAILSAFE_HOLD" in markers[2].text and "circle)" in markers[2].text
+    assert not any("mode" in e.text for e in markers)
+    assert len(status) == 4 and status[3].text == f"[onboard] {long_reason}"
+
+
+def test_a_sil_run_shows_armed_to_flying(flight_log):
+    fd = source.load_log(flight_log)
+    state = [e for e in fd.events if e.kind == "state"]
+    assert [e.text.split("] ", 1)[1].split(":")[0] for e in state[:2]] == ["DISARMED → ARMED", "ARMED → FLYING"]
+    texts = {e.text.split("] ", 1)[1]: e.t for e in fd.status}
+    assert state[1].t == texts["takeoff: ARMED -> FLYING (setpoint received)"]

@@ -16,6 +16,7 @@ FRD inside `FlightData`; `ViewerTrack` converts them *once* to the viewer's z-up
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
@@ -227,13 +228,27 @@ def _int0(v: object) -> int:
     return int(f) if math.isfinite(f) else 0
 
 
+#: an onboard state-machine event as its STATUSTEXT says it (onboard.state_machine.Event.text)
+_TRANSITION = re.compile(r"^(?P<kind>[\w-]+): (?P<src>[A-Z][A-Z_]*) -> (?P<dst>[A-Z][A-Z_]*) \((?P<why>.*)\)$",
+                         re.S)
+_MAV_STATE = {0: "UNINIT", 1: "BOOT", 2: "CALIBRATING", 3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL",
+              6: "EMERGENCY", 7: "POWEROFF", 8: "FLIGHT_TERMINATION"}
+
+
 def events_of(topics: Topics) -> tuple[list[Event], list[Event]]:
-    """(state/failsafe markers, STATUSTEXT log) from HEARTBEAT and STATUSTEXT topics."""
+    """(state/failsafe markers, STATUSTEXT log) from STATUSTEXT and HEARTBEAT topics.
+
+    Flight-state changes are the onboard's state-machine events, "kind: SRC -> DST (reason)"
+    STATUSTEXTs (chunked ones joined), at their own times (QA: dated from the 1 Hz HEARTBEAT
+    they were up to 1 s late, and ARMED -> FLYING, which the heartbeat does not show, was never
+    there). Only a log without such texts falls back to the onboard's HEARTBEAT (armed flag and
+    MAV_STATE; its custom_mode is the peers bitmask, no flight mode)."""
     markers: list[Event] = []
     status: list[Event] = []
     # flight state is the onboard's (the plant's and ground's heartbeats only say they are up)
     beats = [t for t in topics if msg_name(t) == "HEARTBEAT"]
     state_from = {t for t in beats if process_name(t) == "onboard"} or set(beats)
+    transitions = False
     for topic in sorted(topics):
         arr = topics[topic]
         name = msg_name(topic)
@@ -249,23 +264,34 @@ def events_of(topics: Topics) -> tuple[list[Event], list[Event]]:
                 whole = joiner.add(float(t), int(s), raw, _int0(i), _int0(q))
                 if whole is None:
                     continue
-                ev = Event(whole[0], "status", f"[{process_name(topic)}] {_text_of(whole[2])}", whole[1])
+                body = _text_of(whole[2])
+                ev = Event(whole[0], "status", f"[{process_name(topic)}] {body}", whole[1])
                 status.append(ev)
                 low = ev.text.lower()
-                if any(w in low for w in _FAILSAFE_WORDS):
+                failsafe = any(w in low for w in _FAILSAFE_WORDS)
+                m = _TRANSITION.match(body) if process_name(topic) in ("onboard", "") else None
+                if m is not None and m["src"] != m["dst"]:
+                    transitions = True
+                    markers.append(Event(ev.t, "failsafe" if failsafe else "state",
+                                         f"[{process_name(topic)}] {m['src']} → {m['dst']}: {m['kind']} "
+                                         f"({m['why']})", ev.severity))
+                elif failsafe:
                     markers.append(Event(ev.t, "failsafe", ev.text, ev.severity))
-        elif name == "HEARTBEAT" and "base_mode" in arr and topic in state_from:
-            mode = np.asarray(arr["base_mode"]).astype(np.int64)
-            sysst = np.asarray(arr.get("system_status", np.zeros(len(mode)))).astype(np.int64)
-            custom = np.asarray(arr.get("custom_mode", np.zeros(len(mode)))).astype(np.int64)
-            prev = None
-            for t, b, s, c in zip(arr["t"], mode, sysst, custom):
-                cur = (bool(b & 128), int(s), int(c))  # MAV_MODE_FLAG_SAFETY_ARMED = 128
-                if cur != prev:
-                    armed = "armed" if cur[0] else "disarmed"
-                    text = f"[{process_name(topic)}] {armed}, status {cur[1]}, mode {cur[2]}"
-                    markers.append(Event(float(t), "state", text))
-                    prev = cur
+    for topic in sorted(state_from) if not transitions else ():
+        arr = topics[topic]
+        if "base_mode" not in arr:
+            continue
+        mode = np.asarray(arr["base_mode"]).astype(np.int64)
+        sysst = np.asarray(arr.get("system_status", np.zeros(len(mode)))).astype(np.int64)
+        prev = None
+        for t, b, st in zip(arr["t"], mode, sysst):
+            cur = (bool(b & 128), int(st))  # MAV_MODE_FLAG_SAFETY_ARMED = 128
+            if cur != prev:
+                armed = "armed" if cur[0] else "disarmed"
+                text = (f"[{process_name(topic)}] {armed}, {_MAV_STATE.get(cur[1], f'MAV_STATE {cur[1]}')}"
+                        " (HEARTBEAT, 1 Hz: up to 1 s late)")
+                markers.append(Event(float(t), "state", text))
+                prev = cur
     markers.sort(key=lambda e: e.t)
     status.sort(key=lambda e: e.t)
     return markers, status
