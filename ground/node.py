@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import HB_BOUND, PEER_BITS
+from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 from geol1.protocols.statustext import Joiner
 
 from geol1.config import from_dict, positive, require
@@ -152,6 +152,7 @@ class GroundNode:
         self.say: Any = None  # the process shell's stderr printer: events said as they happen (QA: silent)
         self.onboard_msgs: list[str] = []
         self.peers = 0
+        self.clash: str | None = None  # a peer runs the other time mode (keys.mode_clash)
         self.j = -1
         self.t_now = 0.0
         self.done = False
@@ -225,12 +226,16 @@ class GroundNode:
 
     def startup_heartbeat(self) -> None:
         while (m := self.hb_sub.poll()) is not None:
-            bit = PEER_BITS.get(self.hb_sub.last.key.split("/")[2], 0)
+            who = self.hb_sub.last.key.split("/")[2]
+            bit = PEER_BITS.get(who, 0)
+            if who != "ground":
+                self.clash = self.clash or mode_clash(who, int(m.custom_mode), self.lockstep)
             # the onboard's bit only once zenoh routes the onboard-bound frames to a subscriber
             # (sim_plant.node.PlantNode.peers_ready: no arm command or setpoint lost at the start)
             if bit != PEER_BITS["onboard"] or all(self.bus.matched(self.keys[n]) for n in _TO_ONBOARD):
                 self.peers |= bit
-        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(6, 8, 0, self.peers, 3, 3))
+        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(
+            6, 8, 0, self.peers | (LOCKSTEP_BIT if self.lockstep else 0), 3, 3))
         self.bus.publish(self.keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
     def _watch_heartbeats(self) -> None:
@@ -394,6 +399,12 @@ def run(args: argparse.Namespace) -> int:
             if time.monotonic() - last > 0.02:
                 node.startup_heartbeat()
                 last = time.monotonic()
+                if node.clash:
+                    print(f"ground: error: {node.clash}", file=sys.stderr, flush=True)
+                    for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
+                        time.sleep(0.05)
+                        node.startup_heartbeat()
+                    return 2
             if last - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
                 next_note = last
                 print(f"ground: waiting {last - t_wait0:.0f} s for the plant's first mocap frame "

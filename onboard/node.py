@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import HB_BOUND, PEER_BITS
+from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 from geol1.protocols.statustext import chunks
 from geol1.protocols.timesync import TimeSync
 
@@ -785,6 +785,8 @@ class OnboardNode:
         self.k = -1
         self.events: list = []
         self.peers = 0
+        self.clash: str | None = None  # a peer runs the other time mode (keys.mode_clash)
+        self._mode_bit = LOCKSTEP_BIT if lockstep else 0
         self.n_stale = 0
         self.stats = LoopStats()
         self.done = False
@@ -834,7 +836,7 @@ class OnboardNode:
             pass
         st = self.core.sm.state
         base = MAV_MODE_FLAG_SAFETY_ARMED if self.core.sm.armed else 0
-        self.publish(self._M.MAVLink_heartbeat_message(2, 0, base, self.peers, MAV_STATE[st], 3), t)
+        self.publish(self._M.MAVLink_heartbeat_message(2, 0, base, self.peers | self._mode_bit, MAV_STATE[st], 3), t)
 
     def heard(self) -> set[str]:
         """The processes whose HEARTBEAT reached this one during start-up."""
@@ -842,16 +844,17 @@ class OnboardNode:
 
     def startup_heartbeat(self) -> None:
         """Before the first tick (wall clock): who this process has heard from (custom_mode bits)."""
-        while self.hb_sub.poll() is not None:
+        while (m := self.hb_sub.poll()) is not None:
             who = self.hb_sub.last.key.split("/")[2]
             if who != self.bus.process:
                 self._heard.add(who)
+                self.clash = self.clash or mode_clash(who, int(m.custom_mode), self.lockstep)
             bit = PEER_BITS.get(who, 0)
             # the plant's bit only once zenoh routes this process's actuator frames to a
             # subscriber (sim_plant.node.PlantNode.peers_ready: no frame lost at tick 0)
             if bit != PEER_BITS["plant"] or self.bus.matched(self.bus.key("HIL_ACTUATOR_CONTROLS")):
                 self.peers |= bit
-        frame = self.node.codec.encode(self._M.MAVLink_heartbeat_message(2, 0, 0, self.peers, 3, 3))
+        frame = self.node.codec.encode(self._M.MAVLink_heartbeat_message(2, 0, 0, self.peers | self._mode_bit, 3, 3))
         self.bus.publish(self.bus.key("HEARTBEAT"), frame, -1.0)  # negative: before the run (not flight data)
 
     def _ground_ready(self, k: int) -> bool:
@@ -1176,6 +1179,12 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
         if now - last_hb > 0.02:
             node.startup_heartbeat()
             last_hb = now
+            if node.clash:
+                print(f"onboard: error: {node.clash}", file=sys.stderr, flush=True)
+                for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
+                    time.sleep(0.05)
+                    node.startup_heartbeat()
+                return 2
         if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
             next_note = now
             print(f"onboard: waiting {now - t_wait0:.0f} s for the plant's first IMU frame "

@@ -33,6 +33,25 @@ PROCESSES = (PLANT, ONBOARD, GROUND, GCS, LOGGER)
 # HEARTBEAT.custom_mode during start-up: the processes a process has heard (and, for the peers
 # it sends control frames to, whose subscriptions its publishers match)
 PEER_BITS = {PLANT: 1, ONBOARD: 2, GROUND: 4}
+# ... and this bit in every HEARTBEAT of plant, onboard and ground: the sender runs on sim time
+# (--lockstep). A process started the other way round is named at start-up (QA: a lockstep plant
+# with real-time peers stopped at tick 3, silently, for ever)
+LOCKSTEP_BIT = 1 << 8
+
+
+def time_mode(lockstep: bool) -> str:
+    return "--lockstep (sim time)" if lockstep else "in real time"
+
+
+CLASH_LINGER_S = 0.5  # a process that found a clash heartbeats this long before it exits, so its peers hear it
+
+
+def mode_clash(who: str, custom_mode: int, lockstep: bool) -> str | None:
+    """A peer's HEARTBEAT says it runs the other time mode: the message naming it, else None."""
+    if who not in PEER_BITS or bool(custom_mode & LOCKSTEP_BIT) == bool(lockstep):
+        return None
+    return (f"the {who} runs {time_mode(not lockstep)}, this process {time_mode(lockstep)}: "
+            f"start plant, onboard and ground the same way")
 # HEARTBEAT subscriptions keep at most this many frames (the oldest dropped): a process reads
 # them at start-up and then once a second, and a full queue would stall its transport (QA: a
 # flood of heartbeats, or ~34 min of ordinary ones, froze every process)

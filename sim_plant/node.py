@@ -41,7 +41,7 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
-from geol1.protocols.keys import HB_BOUND, PEER_BITS
+from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 
 from geol1.config import arg_number, require
 from geol1.so3 import quat_from_entries
@@ -103,6 +103,8 @@ class PlantNode:
         self.sent = False
         self.done = False
         self.peers: dict[str, int] = {}
+        self.clash: str | None = None  # a peer runs the other time mode (keys.mode_clash)
+        self._mode_bit = LOCKSTEP_BIT if lockstep else 0
         self._acts: dict[int, tuple] = {}
         self._entries = all(hasattr(plant, n) for n in ("imu_entries", "mocap_entries", "truth_entries",
                                                          "theta_entries"))
@@ -188,7 +190,7 @@ class PlantNode:
         if k % 1000 == 0:
             while self.hb_sub.poll() is not None:  # the peers' (in flight: read only to keep the queue short)
                 pass
-            self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(*_HB_PLANT, 0, 0, 4, 3), t)
+            self._pub("HEARTBEAT", M.MAVLink_heartbeat_message(*_HB_PLANT, 0, self._mode_bit, 4, 3), t)
             if k > 0 and self.periods:  # real time: the 1 kHz loop's timing over the last second
                 e = np.asarray(self.exec_s[-1000:] or [0.0]) * 1e6
                 pp = np.asarray(self.periods[-1000:]) * 1e6
@@ -259,9 +261,11 @@ class PlantNode:
     # --- start-up: who has heard from whom (HEARTBEAT.custom_mode bits) ---
     def startup_heartbeat(self) -> None:
         while (m := self.hb_sub.poll()) is not None:
-            self.peers[self.hb_sub.last.key.split("/")[2]] = int(m.custom_mode)
+            who = self.hb_sub.last.key.split("/")[2]
+            self.peers[who] = int(m.custom_mode)
+            self.clash = self.clash or mode_clash(who, int(m.custom_mode), self.lockstep)
         bits = sum(PEER_BITS[p] for p in self.peers if p in PEER_BITS)
-        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(*_HB_PLANT, 0, bits, 3, 3))
+        frame = self.node.codec.encode(self.M.MAVLink_heartbeat_message(*_HB_PLANT, 0, bits | self._mode_bit, 3, 3))
         self.bus.publish(self._keys["HEARTBEAT"], frame, -1.0)  # negative: before the run (not flight data)
 
     def waiting_for(self, need_ground: bool = True) -> list[str]:
@@ -361,6 +365,12 @@ def run(args: argparse.Namespace) -> int:
             if now - last > 0.02:
                 node.startup_heartbeat()
                 last = now
+                if node.clash:
+                    print(f"plant: error: {node.clash}", file=sys.stderr, flush=True)
+                    for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
+                        time.sleep(0.05)
+                        node.startup_heartbeat()
+                    return 2
             if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say what is missing
                 next_note = now
                 print(f"plant: waiting {now - t_wait0:.0f} s for: " + "; ".join(missing), flush=True)

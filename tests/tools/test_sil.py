@@ -720,6 +720,32 @@ def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
                 p.wait()
 
 
+def test_hand_started_processes_in_different_time_modes_are_named(tmp_path):
+    """A --lockstep plant with real-time peers stopped at tick 3, silently, for ever (QA). Every
+    HEARTBEAT now carries the sender's time mode: each process names the clash and exits 2."""
+    from geol1.tools.sil import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--scenario", "hover", "--duration", "4", "--seed", "1", "--no-log"]
+    procs = {}
+    try:
+        for n, where in (("plant", ["--listen", ep, "--lockstep"]), ("onboard", ["--connect", ep]),
+                         ("ground", ["--connect", ep])):
+            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where],
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                        start_new_session=True)
+        outs = {n: p.communicate(timeout=60)[0] for n, p in procs.items()}
+        assert {n: p.returncode for n, p in procs.items()} == {"plant": 2, "onboard": 2, "ground": 2}, outs
+        assert "plant: error: the onboard runs in real time, this process --lockstep" in outs["plant"] or \
+            "plant: error: the ground runs in real time, this process --lockstep" in outs["plant"]
+        assert "onboard: error: the plant runs --lockstep (sim time), this process in real time" in outs["onboard"]
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
 def test_run_directories_are_fresh_and_a_reused_out_holds_only_the_new_run(tmp_path):
     """Two runs started in the same second got one default directory and corrupted each other's
     log (QA); a re-used --out kept a previous run's logs, which the dashboard then replayed with
