@@ -24,27 +24,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def router_config(args: argparse.Namespace):
-    import zenoh
+    """The router's zenoh.Config: the file's (mode forced to router), --listen / --connect over
+    it; bad flags and files are ValueErrors naming them (protocols.zenoh_bus)."""
+    from geol1.protocols.zenoh_bus import _insert, _remember, check_endpoint, load_config_file
 
-    cfg = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
-    cfg.insert_json5("mode", '"router"')
+    flags = [("--listen", e) for e in args.listen or ()] + [("--connect", e) for e in args.connect or ()]
+    for flag, e in flags:
+        check_endpoint(e, flag, listen=flag == "--listen")
+    if args.zenoh_config:
+        cfg = load_config_file(args.zenoh_config)
+    else:
+        import zenoh
+
+        cfg = zenoh.Config()
+    _insert(cfg, "mode", "router", "mode")
     if args.listen or not args.zenoh_config:
-        cfg.insert_json5("listen/endpoints", json.dumps(args.listen or ["tcp/0.0.0.0:7447"]))
+        _insert(cfg, "listen/endpoints", args.listen or ["tcp/0.0.0.0:7447"], "--listen")
+        if not args.listen:
+            flags.append(("the default listen", "tcp/0.0.0.0:7447"))
     if args.connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(args.connect))
+        _insert(cfg, "connect/endpoints", args.connect, "--connect")
     if not args.zenoh_config:
-        cfg.insert_json5("scouting/multicast/enabled", "false")
+        _insert(cfg, "scouting/multicast/enabled", False, "multicast")
+    _remember(cfg, args.zenoh_config or "", tuple(flags))
     return cfg
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
+    from geol1.protocols.zenoh_bus import open_session
 
-    session = zenoh.open(router_config(args))
+    cfg = router_config(args)
+    eps = json.loads(cfg.get_json("listen/endpoints"))
+    session = open_session(cfg)
     stop = stop_on_signals()  # (a lock-free flag: a threading.Event deadlocked on a second Ctrl-C)
-    info = session.info
-    eps = json.loads(router_config(args).get_json("listen/endpoints"))
-    print(f"geol1 router: zid {info.zid()} listening on {', '.join(eps)}", flush=True)
+    print(f"geol1 router: zid {session.info.zid()} listening on {', '.join(eps) if isinstance(eps, list) else eps}",
+          flush=True)
     stop.wait(args.seconds if args.seconds > 0 else None)
     session.close()
     return 0

@@ -21,7 +21,7 @@ from typing import Any
 from geol1.config import arg_number
 from geol1.protocols.mcap_log import McapLogger
 from geol1.protocols.rt import policy, try_realtime
-from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+from geol1.protocols.zenoh_bus import ZenohBus, config_from_args
 
 
 def add_process_arguments(
@@ -49,7 +49,8 @@ def add_process_arguments(
                    help="MAVLink 2 signing key file: 64 hex characters, 32 raw bytes, or a passphrase "
                         "(its SHA-256, as MAVProxy's `signing setup`); default: no signing")
     g = p.add_argument_group("transport (Zenoh)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
+    g.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh JSON5 config (replaces the default; --listen/--connect override its endpoints)")
     g.add_argument("--zenoh-cpus", default=None, metavar="LIST",
                    help="CPUs (comma list) for this process's zenoh threads; the main thread keeps its own "
                         "(geol1 sil --lockstep on 2 CPUs: see tools.sil.zenoh_cpu_plan)")
@@ -94,23 +95,36 @@ def open_process(
 ) -> tuple[ZenohBus, McapLogger | None, StopFlag, Path | None]:
     """(bus, recorder or None, stop flag (`StopFlag`: SIGINT/SIGTERM set it), output directory or
     None) for one process; `metadata` is added to the log's (scenario, seed)."""
-    zcfg = (zenoh_config(file=args.zenoh_config) if args.zenoh_config
-            else zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()))
+    zcfg = config_from_args(args)  # (bad endpoints and files: ValueErrors naming the flag)
+    cpus = parse_cpus(getattr(args, "zenoh_cpus", None), "--zenoh-cpus")
+    prio = int(getattr(args, "rt_priority", 0) or 0)
+    if prio and not 1 <= prio <= 99:
+        raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {prio}")
     out = Path(args.out) if args.out else None
-    rec = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        if not getattr(args, "no_log", False):
-            rec = McapLogger(out / f"{process}.mcap", poses=not getattr(args, "no_poses", False),
-                             metadata={"scenario": scenario_name, "seed": str(args.seed), **(metadata or {})})
-    prio = int(getattr(args, "rt_priority", 0) or 0)
+    rt = False
     if prio:  # before zenoh.open: its runtime threads inherit the policy (protocols.rt)
-        if not 1 <= prio <= 99:
-            raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {prio}")
-        ok = try_realtime(prio)
-        print(f"{process}: SCHED_FIFO {prio}" if ok else
+        rt = try_realtime(prio)
+        print(f"{process}: SCHED_FIFO {prio}" if rt else
               f"{process}: SCHED_FIFO {prio} refused (needs root or CAP_SYS_NICE); normal scheduling", flush=True)
-    bus = open_bus(args.vehicle_id, process, zcfg, parse_cpus(getattr(args, "zenoh_cpus", None), "--zenoh-cpus"))
+    # the bus before the log: a second process of this vehicle and role is refused before it
+    # truncates the running one's <out>/<process>.mcap
+    bus = open_bus(args.vehicle_id, process, zcfg, cpus)
+    rec = None
+    try:
+        if out is not None and not getattr(args, "no_log", False):
+            if rt:  # the log's flush thread (it inherits the policy) runs at normal scheduling
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            try:
+                rec = McapLogger(out / f"{process}.mcap", poses=not getattr(args, "no_poses", False),
+                                 metadata={"scenario": scenario_name, "seed": str(args.seed), **(metadata or {})})
+            finally:
+                if rt:
+                    try_realtime(prio)
+    except BaseException:
+        bus.close()
+        raise
     return bus, rec, stop_on_signals(), out
 
 

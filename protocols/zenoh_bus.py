@@ -16,7 +16,12 @@ Default config (`zenoh_config()`): peer mode, TCP on 127.0.0.1 only, multicast s
 router. Give one process ``listen=["tcp/127.0.0.1:7447"]`` and the others
 ``connect=["tcp/127.0.0.1:7447"]``; gossip scouting over that connection introduces the rest.
 A JSON5 file (`--zenoh-config FILE`) replaces the whole default, e.g. for client mode with a
-router on the vehicle (README, *Protocols*).
+router on the vehicle (README, *Protocols*); `--listen` / `--connect` given with it replace the
+file's endpoints.
+
+Errors: a bad endpoint, mode or file, and a session that fails to open (an endpoint in use, a
+router not running), are ValueErrors naming the flag or file (`check_endpoint`,
+`load_config_file`, `open_session`), so every command reports them on one line (tools.cli).
 """
 
 from __future__ import annotations
@@ -75,20 +80,90 @@ WAKE_CHUNK = "_wake"  # key chunk of the local wake-up puts that stand in for a 
 WAKE_S = 0.02  # a `ZenohSubscription.wait` returns at least this often (the waker thread)
 
 
-def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = ("tcp/127.0.0.1:0",),
-                 connect: Sequence[str] = (), file: str | Path | None = None,
+#: zenoh's link protocols (a build may lack some: zenoh then refuses them when the session opens)
+LINK_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")
+_ORIGINS: dict[int, tuple[Any, str, tuple[tuple[str, str], ...]]] = {}  # id(config) -> (config, file, flags)
+
+
+def zenoh_error(exc: BaseException) -> str:
+    """zenoh's error text on one line, without its Rust source locations (`at /root/.cargo/...rs:86.`)
+    and its serde wrappers (`Json5Err(Message { msg: "...", location: ... })`)."""
+    text = str(exc)
+    m = re.search(r"-->\s*(\d+):(\d+).*?=\s*(.+)", text, re.S)  # a JSON5 syntax error (pest)
+    if m:
+        text = f"invalid JSON5 at line {m[1]}, column {m[2]}: {m[3]}"
+    text = re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", text)
+    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+) \}\)', text, re.S)
+    if m:
+        text = m[1] + (f" (line {m[2]}, column {m[3]})" if text.startswith("JSON error") else "")
+    text = re.sub(r"Single\(([^()]*)\)", r"\1", text)
+    return " ".join(text.split()).rstrip(".! ")
+
+
+def check_endpoint(endpoint: str, flag: str, *, listen: bool) -> None:
+    """Refuse what zenoh would accept and then never use (`tcp/127.0.0.1:` connects to nothing for
+    ever) or would only refuse when the session opens: `<protocol>/<address>` with a zenoh link
+    protocol, and host:port (port 1..65535; a listen endpoint's may be 0) for the IP links."""
+    proto, sep, rest = str(endpoint).partition("/")
+    addr = rest.split("?")[0].split("#")[0]
+    if not sep or not addr:
+        raise ValueError(f"{flag} {endpoint!r}: an endpoint is <protocol>/<address>, e.g. tcp/127.0.0.1:7447")
+    if proto not in LINK_PROTOCOLS:
+        raise ValueError(f"{flag} {endpoint!r}: unknown protocol {proto!r} (zenoh's: {', '.join(LINK_PROTOCOLS)})")
+    if proto in _HOST_PORT:
+        host, colon, port = addr.rpartition(":")
+        low = 0 if listen else 1
+        if not colon or not host or not port.isdigit() or not low <= int(port) <= 65535:
+            raise ValueError(f"{flag} {endpoint!r}: the address must be host:port, the port in {low}..65535")
+
+
+def _insert(cfg: Any, key: str, value: Any, what: str) -> None:
+    try:
+        cfg.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise ValueError(f"{what}: {zenoh_error(exc)}") from None
+
+
+def load_config_file(file: str | Path, flag: str = "--zenoh-config") -> zenoh.Config:
+    """A zenoh JSON5 config file; a missing file, bad JSON5 or an unknown field is a ValueError
+    naming the flag and the file (zenoh's own error names neither)."""
+    path = Path(file)
+    if not path.is_file():
+        raise ValueError(f"{flag} {file}: " + ("not a file" if path.exists() else "no such file"))
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise ValueError(f"{flag} {file}: {zenoh_error(exc)}") from None
+
+
+def zenoh_config(*, mode: str | None = None, listen: Sequence[str] | None = None,
+                 connect: Sequence[str] | None = None, file: str | Path | None = None,
                  multicast: bool = False, lowlatency: bool = False) -> zenoh.Config:
     """A zenoh.Config: the file (JSON5) when given, else peer/TCP-loopback/no-multicast.
 
-    Endpoints and mode given explicitly override the file's."""
+    Endpoints and mode given explicitly (not None) override the file's (`--listen` and `--connect`
+    with `--zenoh-config`); without a file, mode defaults to peer and listen to tcp/127.0.0.1:0.
+    Bad endpoints, modes and files are ValueErrors naming the flag (--listen, --connect,
+    --zenoh-config FILE), and so is a session that then fails to open (`open_session`)."""
+    flags = tuple([("--listen", e) for e in (listen or ())] + [("--connect", e) for e in (connect or ())])
+    for flag, e in flags:
+        check_endpoint(e, flag, listen=flag == "--listen")
     if file is not None:
-        cfg = zenoh.Config.from_file(str(file))
+        cfg = load_config_file(file)
+        if mode is not None:
+            _insert(cfg, "mode", mode, "mode")
+        if listen is not None:
+            _insert(cfg, "listen/endpoints", list(listen), "--listen")
+        if connect is not None:
+            _insert(cfg, "connect/endpoints", list(connect), "--connect")
+        _remember(cfg, str(file), flags)
         return cfg
     cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
-    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
-    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    _insert(cfg, "mode", mode or "peer", "mode")
+    _insert(cfg, "scouting/multicast/enabled", bool(multicast), "multicast")
+    _insert(cfg, "listen/endpoints", list(("tcp/127.0.0.1:0",) if listen is None else listen), "--listen")
+    _insert(cfg, "connect/endpoints", list(connect or ()), "--connect")
     # zenoh's default keeps 2 batches per priority and drops after waiting 1 ms: an express
     # control frame is then lost whenever the TX thread is descheduled for ~2 ms (seen on a
     # loaded 2-core machine). 16 batches (the maximum) absorb such stalls.
@@ -97,7 +172,50 @@ def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = ("tcp/127.0.0.1:
     if lowlatency:
         cfg.insert_json5("transport/unicast/lowlatency", "true")
         cfg.insert_json5("transport/unicast/qos/enabled", "false")
+    _remember(cfg, "", flags)
     return cfg
+
+
+def _remember(cfg: Any, file: str, flags: tuple[tuple[str, str], ...]) -> None:
+    """Where a config came from, for `open_session`'s error (a zenoh.Config takes no attributes)."""
+    while len(_ORIGINS) >= 64:
+        _ORIGINS.pop(next(iter(_ORIGINS)))
+    _ORIGINS[id(cfg)] = (cfg, file, flags)
+
+
+def _origin(cfg: Any, text: str) -> str:
+    """The flags (or file) a session's open error is about: the endpoints the error names, else
+    the config file, else every endpoint flag, else the default config."""
+    entry = _ORIGINS.get(id(cfg))
+    if entry is None or entry[0] is not cfg:
+        return "zenoh"
+    _, file, flags = entry
+    named = [f"{f} {e}" for f, e in flags if e in text]
+    if named:
+        return ", ".join(named)
+    if file:
+        return f"--zenoh-config {file}"
+    return ", ".join(f"{f} {e}" for f, e in flags) or "the default zenoh config"
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """`zenoh.open`, its errors as one ValueError naming the flag or file they are about: an
+    endpoint in use, an unknown protocol, a router that is not there (client mode), a bad
+    ZENOH_RUNTIME (a panic)."""
+    check_runtime_env()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        text = zenoh_error(exc)
+        hint = ""
+        if text.startswith("Unable to connect"):
+            hint = " (is the router or peer running and reachable?)"
+        raise ValueError(f"{_origin(config, text)}: cannot open the zenoh session: {text}{hint}") from None
+    except BaseException as exc:  # noqa: BLE001 -- a zenoh panic is a BaseException
+        err = _runtime_error(exc)
+        if err is None:
+            raise
+        raise err from None
 
 
 def _priority(name: str) -> Any:
@@ -227,14 +345,7 @@ class ZenohBus(Bus):
         self.clock = clock if clock is not None else WallClock()
         self.capacity = capacity
         self.alive_key = keys.alive_key(vehicle, process)
-        check_runtime_env()
-        try:
-            self.session = zenoh.open(config if config is not None else zenoh_config())
-        except BaseException as exc:  # noqa: BLE001 -- a zenoh panic is a BaseException
-            err = _runtime_error(exc)
-            if err is None:
-                raise
-            raise err from None
+        self.session = open_session(config if config is not None else zenoh_config())
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._alive: set[str] = set()
@@ -354,7 +465,8 @@ class ZenohBus(Bus):
 def add_arguments(parser: Any) -> None:
     """The transport flags every process shares: --zenoh-config, --listen, --connect."""
     g = parser.add_argument_group("transport (Zenoh)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (replaces the default)")
+    g.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh JSON5 config (replaces the default; --listen/--connect override its endpoints)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:0)")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
@@ -362,6 +474,5 @@ def add_arguments(parser: Any) -> None:
 
 
 def config_from_args(args: Any) -> zenoh.Config:
-    if getattr(args, "zenoh_config", None):
-        return zenoh_config(file=args.zenoh_config)
-    return zenoh_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ())
+    """The config of --zenoh-config / --listen / --connect (explicit endpoints override the file's)."""
+    return zenoh_config(file=getattr(args, "zenoh_config", None) or None, listen=args.listen, connect=args.connect)

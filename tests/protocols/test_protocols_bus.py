@@ -3,6 +3,7 @@ in-process bus (same frames, deterministic order, sim-time link emulation)."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -538,3 +539,35 @@ def test_bad_zenoh_runtime_is_one_line_naming_the_variable(value, want, tmp_path
     last = out.stderr.strip().splitlines()[-1]
     assert out.returncode == 1 and last.startswith("geol1 sil: error: ZENOH_RUNTIME=") and want in last, out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_explicit_endpoints_override_the_config_file(tmp_path):
+    """--zenoh-config FILE with --listen / --connect: the flags' endpoints replace the file's (they
+    were ignored), on a real session: a listener and a connector, both from files naming other
+    endpoints, talk over the flags' port."""
+    from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+
+    port, unused = free_port(), free_port()
+    f = tmp_path / "peer.json5"
+    f.write_text(f'{{ mode: "peer", listen: {{ endpoints: ["tcp/127.0.0.1:{unused}"] }}, '
+                 f'connect: {{ endpoints: ["tcp/127.0.0.1:{unused}"] }}, scouting: {{ multicast: {{ enabled: false }} }} }}')
+    ep = f"tcp/127.0.0.1:{port}"
+    la, co = zenoh_config(file=f, listen=[ep], connect=[]), zenoh_config(file=f, listen=[], connect=[ep])
+    assert json.loads(la.get_json("listen/endpoints")) == [ep] and json.loads(la.get_json("connect/endpoints")) == []
+    assert json.loads(co.get_json("connect/endpoints")) == [ep]
+    assert json.loads(zenoh_config(file=f).get_json("listen/endpoints")) == [f"tcp/127.0.0.1:{unused}"]  # (no flags)
+    assert zenoh_config(file=f, mode="client", connect=[ep]).get_json("mode") == '"client"'
+    a, b = ZenohBus("ovr", "plant", la), ZenohBus("ovr", "onboard", co)
+    try:
+        sub = Node(b).subscribe("GEOL1_THRUST_SETPOINT", "plant", latest=False)
+        tx = Node(a)
+
+        def through() -> bool:
+            tx.send("GEOL1_THRUST_SETPOINT", seq=3, F=[0, 0, -11.0], q_d=[1, 0, 0, 0])
+            m = sub.poll()
+            return m is not None and m.seq == 3
+
+        assert wait_for(through, 15.0, 0.05)
+    finally:
+        b.close()
+        a.close()

@@ -116,3 +116,62 @@ def test_a_missing_vehicle_file_is_named_as_the_vehicle_field(tmp_path):
     sc = _scenario(tmp_path, 'vehicle = "paper-exp"', 'vehicle = "nosuch.toml"')
     p = geol1("sil", "--bus", "inproc", "--headless", "--scenario", sc, "--out", str(tmp_path / "run"))
     assert p.returncode == 1 and "vehicle: nosuch.toml: no such config file" in p.stderr, p.stderr
+
+
+# ---- Zenoh setup: one line naming the flag or file (zenoh.ZError tracebacks before) -------------
+def _port_in_use():
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    return s, f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _closed_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("cmd,flags,named", [
+    (["onboard"], ["--zenoh-config", "{tmp}/none.json5"], "--zenoh-config {tmp}/none.json5: no such file"),
+    (["onboard"], ["--zenoh-config", "{tmp}/syntax.json5"], "--zenoh-config {tmp}/syntax.json5: invalid JSON5 at line 1"),
+    (["plant"], ["--zenoh-config", "{tmp}/field.json5"], "--zenoh-config {tmp}/field.json5: unknown field `endpointz`"),
+    (["ground"], ["--zenoh-config", "{tmp}/proto.json5"], "--zenoh-config {tmp}/proto.json5: cannot open the zenoh session: "
+                                                          "Unicast not supported for tcpx"),
+    (["onboard"], ["--zenoh-config", "{tmp}/client.json5"], "--zenoh-config {tmp}/client.json5: cannot open the zenoh "
+                                                            "session: Unable to connect"),
+    (["onboard"], ["--listen", "foo"], "--listen 'foo': an endpoint is <protocol>/<address>"),
+    (["onboard"], ["--listen", "tcpx/127.0.0.1:7447"], "--listen 'tcpx/127.0.0.1:7447': unknown protocol 'tcpx'"),
+    (["onboard"], ["--connect", "tcp/127.0.0.1:"], "--connect 'tcp/127.0.0.1:': the address must be host:port"),
+    (["onboard"], ["--listen", "{busy}"], "--listen {busy}: cannot open the zenoh session: "),
+    (["onboard"], ["--zenoh-config", "{tmp}/peer.json5", "--listen", "{busy}"], "--listen {busy}: cannot open"),
+    (["router", "--seconds", "1"], ["--listen", "{busy}"], "--listen {busy}: cannot open the zenoh session: "),
+    (["router", "--seconds", "1"], ["--zenoh-config", "{tmp}/field.json5"], "--zenoh-config {tmp}/field.json5: unknown"),
+    (["dashboard", "--live"], ["--connect", "notanendpoint"], "--connect 'notanendpoint': an endpoint is"),
+    (["log", "record", "x.mcap"], ["--connect", "notanendpoint"], "--connect 'notanendpoint': an endpoint is"),
+])
+def test_zenoh_setup_errors_are_one_line(tmp_path, cmd, flags, named):
+    (tmp_path / "syntax.json5").write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7612"] \n')
+    (tmp_path / "field.json5").write_text('{ mode: "peer", listen: { endpointz: ["tcp/127.0.0.1:7612"] } }\n')
+    (tmp_path / "proto.json5").write_text('{ mode: "peer", listen: { endpoints: ["tcpx/127.0.0.1:7612"] } }\n')
+    (tmp_path / "client.json5").write_text(
+        f'{{ mode: "client", connect: {{ endpoints: ["tcp/127.0.0.1:{_closed_port()}"] }} }}\n')
+    (tmp_path / "peer.json5").write_text('{ mode: "peer", scouting: { multicast: { enabled: false } } }\n')
+    sock, busy = _port_in_use()
+    try:
+        fill = {"tmp": str(tmp_path), "busy": busy}
+        argv = [*cmd, *(f.format(**fill) for f in flags)]
+        if cmd[0] in ("plant", "onboard", "ground"):
+            argv += ["--duration", "1", "--out", str(tmp_path / "run")]
+        p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", *argv], capture_output=True, text=True,
+                           timeout=120, cwd=tmp_path)
+    finally:
+        sock.close()
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"geol1 {cmd[0]}: error: {named.format(**fill)}"), p.stderr
+    assert not (tmp_path / "run" / f"{cmd[0]}.mcap").exists()  # refused before its log was opened
