@@ -172,6 +172,28 @@ def test_websocket_protocol_scene_plots_and_transport(served, flight):
     asyncio.run(_ws_session(served.url, flight))
 
 
+def test_the_scrub_slider_carries_the_event_marks(served, flight):
+    """QA: `slider.marks = ...` set a plain attribute in viser 1.1 and no mark reached the
+    browser; the client's slider props now hold one mark per flight event."""
+    want = [{"value": round(e.t - flight.t_start, 2), "label": e.kind[0].upper()} for e in flight.events[:24]]
+    assert [m["label"] for m in want][:2] == ["S", "S"]  # armed, flying (the onboard's events)
+
+    async def check() -> list:
+        async with ViserClient(served.url) as c:
+            def marked(s) -> bool:
+                try:
+                    return bool(s.gui[s.find_gui("GuiSliderMessage", "t [s]")]["props"].get("_marks"))
+                except KeyError:
+                    return False
+
+            assert await c.until(marked)
+            slider = c.state.find_gui("GuiSliderMessage", "t [s]")
+            return list(c.state.gui[slider]["props"]["_marks"])
+
+    marks = asyncio.run(check())
+    assert [{"value": round(float(m["value"]), 2), "label": m["label"]} for m in marks] == want
+
+
 def test_truncated_log_is_served_with_a_recover_offer(flight_log, tmp_path):
     run, cut_name = truncated_run(flight_log, tmp_path / "run", 0.6)
     srv = Served(run)

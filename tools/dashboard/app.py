@@ -65,6 +65,17 @@ def fig(v: float) -> str:
     return f"{v:.3g}"
 
 
+def set_slider_marks(slider: object, marks: tuple[tuple[float, str], ...]) -> None:
+    """Set an existing viser slider's marks (value, label); () clears them.
+
+    viser 1.1 takes ``marks=`` only in ``add_slider``; after creation they are the handle's
+    ``_marks`` prop (tuple of ``GuiSliderMark``), which, assigned, is sent to the browser like
+    any prop (QA: ``slider.marks = ...`` only set a plain attribute: no mark ever showed)."""
+    from viser._gui_api import _build_slider_marks
+
+    slider._marks = _build_slider_marks(tuple(marks)) if marks else None  # type: ignore[attr-defined]
+
+
 def playhead_axes(t_rel: float) -> tuple[dict, ...]:
     """uPlot axes: x, y, and the playhead — an x-scale axis whose single split at ``t_rel`` (s)
     draws one vertical grid line across the chart."""
@@ -459,8 +470,7 @@ class Dashboard:
         span = max(fd.duration, 1e-3)
         marks = tuple((round(e.t - fd.t_start, 2), e.kind[0].upper()) for e in fd.events[:24])
         self.slider.max = span
-        if marks:
-            self.slider.marks = marks
+        set_slider_marks(self.slider, marks)
         grid = fd.plot_grid()
         rel = grid - fd.t_start
         existing = set(self.plots)
