@@ -15,9 +15,9 @@ What the GCS sees is one coherent stream per sender (system, component):
   bus frames' own sequences count every message of the sender (the plant's 1 kHz HIL_SENSOR
   included) and arrive from several zenoh threads, so forwarded as they were they showed gaps
   and reordering for almost every frame. A signed frame without the key passes unchanged;
-* HEARTBEAT: at most one per sender every `HB_MIN_INTERVAL_S` unless its content changed (the
-  processes' start-up heartbeats come at 50 Hz; in lockstep the 1 Hz of sim time is faster than
-  1 Hz of wall time);
+* HEARTBEAT: a process's start-up heartbeats (published at a negative time, before its loop
+  runs; 50 Hz) at most one per sender every `HB_MIN_INTERVAL_S` unless its content changed; the
+  loop's own 1 Hz (of its clock: faster in a lockstep run above real time) all;
 * the vehicle's HEARTBEAT is its autopilot's, the onboard process's (system 1, component 1): in
   relay mode the bridge sends none of its own (`heartbeat_hz` = 0), so a GCS never gets two
   contradicting heartbeats from one (system, component).
@@ -88,7 +88,7 @@ MAV_CMD_COMPONENT_ARM_DISARM = dialect.MAV_CMD_COMPONENT_ARM_DISARM  # 400
 BRIDGE_MSGS = frozenset({"HEARTBEAT", "COMMAND_ACK", "STATUSTEXT"})
 FORCE_MAGIC = 21196  # param2 of ARM_DISARM: force (arm without checks / disarm in flight = kill)
 ACK_TIMEOUT_S = 2.0  # s (wall): relay mode, the onboard's ack for a relayed command is this late: FAILED
-HB_MIN_INTERVAL_S = 0.9  # s (wall): forwarded HEARTBEATs of one sender, unless their content changed
+HB_MIN_INTERVAL_S = 0.9  # s (wall): forwarded start-up HEARTBEATs of one sender, unless their content changed
 _SIGNED = dialect.MAVLINK_IFLAG_SIGNED
 
 
@@ -196,7 +196,7 @@ class GcsBridge:
         self.send_errors = 0
         self.last_send_error = ""
         self.unsequenced = 0  # sent with their own sequence (signed without the key, or not intact)
-        self.heartbeats_dropped = 0  # HEARTBEATs within HB_MIN_INTERVAL_S of the sender's previous
+        self.heartbeats_dropped = 0  # start-up HEARTBEATs within HB_MIN_INTERVAL_S of the sender's previous
         self.relayed = 0
         self.acks_relayed = 0
         self.acks_unmatched = 0  # the vehicle's acks for no pending GCS command (the ground's; late)
@@ -251,7 +251,8 @@ class GcsBridge:
         body = f[10:12 + f[1] - 2]
         with self._lock:
             last = self._hb_last.get(sender)
-            if last is not None and last[1] == body and now - last[0] < HB_MIN_INTERVAL_S:
+            if (s.t_pub < 0 and last is not None and last[1] == body
+                    and now - last[0] < HB_MIN_INTERVAL_S):
                 self.heartbeats_dropped += 1
                 return
             self._hb_last[sender] = (now, body)
