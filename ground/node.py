@@ -357,6 +357,7 @@ class GroundNode:
                 "setpoints": self.sp_seq, "link_dropped_onboard_to_ground": self.link_dropped(),
                 "mocap_stale": self.mocap_gate.n_stale, "mocap_resyncs": self.mocap_gate.n_resync,
                 "mocap_rx": self.mocap_sub.stats.as_dict(), "timesync_replies": self.timesync_replies,
+                "signing": self.ctl_codec.signing,  # its commands and setpoints signed (--key)
                 "exec_p50_us": float(np.percentile(e, 50)) if e.size else 0.0,
                 "exec_p99_us": float(np.percentile(e, 99)) if e.size else 0.0}
 

@@ -742,6 +742,8 @@ class OnboardNode:
         # holds per key (an ordered stream) but not across keys (a command signed before a setpoint
         # of the same tick was read after it: "replayed"). They only decode (this process's frames
         # keep one sequence); the plant's IMU keeps the fast unsigned path.
+        self.signing = key is not None
+
         def rx_node():
             return self.node if key is None else Node(bus, Codec(system_id=1, component_id=1, key=key))
         self.cfg = cfg
@@ -1056,6 +1058,7 @@ class OnboardNode:
             "setpoint_rx": _rx(self, "sp_sub"), "mocap_rx": _rx(self, "mocap_sub"),
             "gcs_command_rx": _rx(self, "gcs_cmd_sub"),
             "ground_held_ticks": self.ground_held_ticks,
+            "signing": self.signing,  # commands and setpoints required signed (--key)
             **({} if self.sync is None else {"timesync": self.sync.summary(), "mocap_unsynced": self.mocap_unsynced}),
             **self.stats.summary(),
         }

@@ -84,6 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--headless", action="store_true", help="do not open the dashboard")
     p.add_argument("--out", default=None, help="output directory (default runs/<scenario>-<controller>-<time>)")
     p.add_argument("--gcs", default=None, metavar="URL", help="forward to a ground station, e.g. udp:127.0.0.1:14550")
+    p.add_argument("--key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex characters, 32 bytes or a passphrase): the ground signs its "
+                        "commands and setpoints, the onboard and the --gcs bridge require commands signed")
     p.add_argument("--truth-attitude", action="store_true", help="debug: onboard uses the true attitude")
     p.add_argument("--actuator-delay", type=int, default=1, help="lockstep: ticks from IMU sample to command (1)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -162,7 +165,7 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
                duration: float | None = None, out: Path | None = None, truth_attitude: bool = False,
                actuator_delay: int = 1, progress: Any = None, faults: Any = None,
                stop: threading.Event | None = None, log: bool = True, cpu_breakdown: bool = False,
-               log_writer: str = "process") -> dict:
+               log_writer: str = "process", key: Any = None) -> dict:
     """Fly one scenario in this process (lockstep, in-process bus); returns the per-process summaries.
 
     `faults(t, nodes)` (tests) is called once per tick with the sim time and the node dict, to
@@ -199,7 +202,7 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
         if stop is not None and hasattr(flog.log, "abort"):  # Ctrl-C ends a wait for a stuck writer
             flog.log.abort = stop.is_set
         flog.attach(net.bus("quad0", "logger"))
-    onboard, ground, plant = build_nodes(net, sc, ocfg, gcfg, links, dur, seed, truth_attitude, actuator_delay)
+    onboard, ground, plant = build_nodes(net, sc, ocfg, gcfg, links, dur, seed, truth_attitude, actuator_delay, key)
     onboard.peers = ground.peers = sum(PEER_BITS.values())  # in one process everyone is connected
     nodes = {"plant": plant, "onboard": onboard, "ground": ground}
     n_end = plant.n_end
@@ -262,13 +265,14 @@ def run_inproc(scenario: str, *, controller: str | None = None, link: str | None
 # --- three processes over Zenoh ---------------------------------------------------------------
 
 
-def start_gcs(url: str, bus: Any) -> Any:
+def start_gcs(url: str, bus: Any, key_file: str | None = None) -> Any:
     """`--gcs URL`: forward telemetry to a ground station (protocols.gcs.GcsBridge, relay mode):
     its COMMAND_LONGs go to the onboard on ``geol1/<vehicle>/gcs/COMMAND_LONG`` and the onboard's
     COMMAND_ACKs back; no HEARTBEAT of the bridge's own (the onboard's is the vehicle's)."""
+    from geol1.protocols.codec import SigningKey
     from geol1.protocols.gcs import GcsBridge
 
-    bridge = GcsBridge(url)
+    bridge = GcsBridge(url, key=SigningKey.from_file(key_file) if key_file else None)
     bridge.attach(bus)
     return bridge.start()
 
@@ -292,7 +296,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
               kill_after: tuple | None = None, timeout: float | None = None,
               gcs: str | None = None, stall_s: float | None = 120.0,
               pause_after: tuple[str, float] | None = None, pin: bool = True,
-              rt_priority: int = RT_PRIORITY, finish_grace_s: float = FINISH_GRACE_S) -> dict:
+              rt_priority: int = RT_PRIORITY, finish_grace_s: float = FINISH_GRACE_S,
+              key_file: str | None = None) -> dict:
     """Start plant, onboard and ground as OS processes and supervise them.
 
     A process that exits non-zero (or dies) stops the run: the others get SIGTERM (then SIGKILL
@@ -332,6 +337,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
               *(["--no-poses"] if lockstep else ["--no-log"])]
     if lockstep:
         common.append("--lockstep")
+    if key_file:
+        common += ["--key", str(key_file)]
     if link:
         common += ["--link", link]
     ep = f"tcp/127.0.0.1:{port}"
@@ -351,7 +358,7 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
         flog = None if lockstep else FlightLog(out / "flight.mcap", meta, lockstep)
         if flog is not None:
             flog.attach(hub)
-        bridge = start_gcs(gcs, hub) if gcs else None
+        bridge = start_gcs(gcs, hub, key_file) if gcs else None
     except BaseException:
         if flog is not None:
             flog.close()
@@ -778,8 +785,9 @@ def open_dashboard(out: Path, args: argparse.Namespace) -> Any:
 
 
 def build_nodes(net: Any, sc: Any, ocfg: Any, gcfg: Any, links: Any, dur: float, seed: int,
-                truth_attitude: bool = False, actuator_delay: int = 1) -> tuple[Any, Any, Any]:
-    """(onboard, ground, plant) lockstep nodes on an in-process network (buses made in that order)."""
+                truth_attitude: bool = False, actuator_delay: int = 1, key: Any = None) -> tuple[Any, Any, Any]:
+    """(onboard, ground, plant) lockstep nodes on an in-process network (buses made in that order);
+    `key` (codec.SigningKey): the ground signs, the onboard requires signed commands and setpoints."""
     from geol1.ground.node import GroundNode
     from geol1.onboard.node import OnboardNode
     from geol1.sim_plant.node import PlantNode, plant_from_scenario
@@ -788,8 +796,8 @@ def build_nodes(net: Any, sc: Any, ocfg: Any, gcfg: Any, links: Any, dur: float,
     b_ground = net.bus("quad0", "ground")
     b_plant = net.bus("quad0", "plant")
     onboard = OnboardNode(b_onboard, ocfg, sc.vehicle, lockstep=True, link=links, truth_attitude=truth_attitude,
-                          ground_period=gcfg.period)
-    ground = GroundNode(b_ground, gcfg, sc.vehicle, lockstep=True, duration=dur, link=links)
+                          ground_period=gcfg.period, key=key)
+    ground = GroundNode(b_ground, gcfg, sc.vehicle, lockstep=True, duration=dur, link=links, key=key)
     plant = PlantNode(b_plant, plant_from_scenario(sc, seed), sc.vehicle, lockstep=True, duration=dur,
                       actuator_delay=actuator_delay, truth_every=1 if truth_attitude else 4)
     return onboard, ground, plant
@@ -824,6 +832,9 @@ def check_run(args: argparse.Namespace) -> None:
         from geol1.protocols.gcs import check_target
 
         check_target(args.gcs)  # the URL, its host resolved, a udpin address free to bind
+    from geol1.protocols.shell import signing_key
+
+    signing_key(args)  # a missing or empty key file, named
     sc = load_scenario(args.scenario)
     raw = sc.section("onboard")
     if args.controller:
@@ -832,6 +843,14 @@ def check_run(args: argparse.Namespace) -> None:
     _, links = link_factory(args.link, sc, args.seed)
     build_nodes(InProcNetwork(), sc, onboard_cfg(raw), ground_cfg(sc.section("ground")), links, dur, args.seed,
                 args.truth_attitude, args.actuator_delay)
+
+
+def _key(args: argparse.Namespace) -> Any:
+    from geol1.protocols.codec import SigningKey
+    from geol1.protocols.shell import signing_key
+
+    secret = signing_key(args)
+    return None if secret is None else SigningKey(secret)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -883,7 +902,8 @@ def run(args: argparse.Namespace) -> int:
                 try:
                     res = run_inproc(args.scenario, controller=args.controller, link=args.link, seed=args.seed,
                                      duration=args.duration, out=out, truth_attitude=args.truth_attitude,
-                                     actuator_delay=args.actuator_delay, progress=progress, stop=stop)
+                                     actuator_delay=args.actuator_delay, progress=progress, stop=stop,
+                                     key=_key(args))
                 finally:
                     signal.signal(signal.SIGINT, old)
             else:
@@ -891,7 +911,7 @@ def run(args: argparse.Namespace) -> int:
                                 duration=args.duration, out=out, lockstep=lockstep,
                                 truth_attitude=args.truth_attitude, actuator_delay=args.actuator_delay,
                                 progress=progress, stop=stop, gcs=args.gcs, stall_s=args.stall_timeout or None,
-                                pin=not args.no_pin, rt_priority=args.rt_priority)
+                                pin=not args.no_pin, rt_priority=args.rt_priority, key_file=args.key)
         except RuntimeError as exc:
             left = ", ".join(n for n in RUN_FILES if (out / n).exists())
             print(f"sil: {exc}\nsil: no summary.json (the run did not finish); what was written is in {out}/: "
