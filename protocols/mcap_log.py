@@ -19,10 +19,13 @@ Writer (`McapLogger`):
   chunks are compressed at zstd level 1; the records are the same as through pymavlink objects and
   mcap's own writer (tests/protocols/test_protocols_fastpath.py compares them).
 
-Reader: `read_log(path)` -> `Log` with per-topic numpy arrays; it uses the indexed reader when the
-file has a summary and falls back to mcap's linear `NonSeekingReader` for a truncated file (all
-complete chunks). `recover(src, dst)` rewrites a truncated log into an indexed one; `merge(srcs,
-dst)` makes one log of several (each process's own), poses derived over the merged stream.
+Reader: `read_log(path)` -> `Log` with per-topic numpy arrays, from `iter_records`, which checks
+every chunk's CRC (mcap's readers do not by default): an indexed file chunk by chunk through its
+chunk index, a truncated one (no summary) record by record up to its cut tail; a damaged chunk
+costs only its own messages and is named (`Damage`: chunk, bytes, log-time span, messages lost).
+`recover(src, dst)` rewrites a truncated or damaged log into an indexed one (channels per (topic,
+schema), metadata kept); `merge(srcs, dst)` makes one log of several (each process's own), poses
+derived over the merged stream; `read_metadata(path)` gives a log's Metadata records.
 """
 
 from __future__ import annotations

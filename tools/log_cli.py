@@ -218,9 +218,9 @@ def _export(args: argparse.Namespace) -> int:
                        if t.endswith(BAD_SUFFIX) else out) for t in rows}
     else:
         targets = {t: None for t in good}
-        for t in rows:
+        for t, rs in rows.items():
             if t.endswith(BAD_SUFFIX):
-                print(f"geol1 log export: {len(rows[t])} bad frames on {t[:-len(BAD_SUFFIX)]} not "
+                print(f"geol1 log export: {len(rs)} bad frames on {t[:-len(BAD_SUFFIX)]} not "
                       "written (stdout takes the messages' CSV; -o FILE writes them beside it)",
                       file=sys.stderr)
     for topic, dest in targets.items():

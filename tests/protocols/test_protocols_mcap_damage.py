@@ -9,11 +9,10 @@ from __future__ import annotations
 import json
 
 import pytest
-from mcap.reader import make_reader
-
 from geol1.protocols.codec import Codec
 from geol1.protocols.mcap_log import McapLogger, is_indexed, iter_records, read_metadata, recover
 from geol1.tools.cli import main as geol1_main
+from mcap.reader import make_reader
 
 KEY = "geol1/q/plant/HIL_SENSOR"
 N = 3000

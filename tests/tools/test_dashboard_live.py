@@ -215,7 +215,7 @@ def test_serve_for_ends_a_dashboard_still_waiting_for_data(tmp_path):
     empty.mkdir()
     r = subprocess.run(
         [*geol1_cmd(), "dashboard", "--follow", str(empty), "--serve-for", "1", "--port", str(free_port())],
-        capture_output=True, text=True, timeout=120,  # (a hang guard, not a timing check)
+        capture_output=True, text=True, check=False, timeout=120,  # (a hang guard, not a timing check)
     )
     assert r.returncode == 0, r.stderr
     assert f"--serve-for over before any data (waiting for logs in `{empty}`)" in r.stderr

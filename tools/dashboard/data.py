@@ -230,7 +230,7 @@ def _int0(v: object) -> int:
 
 #: an onboard state-machine event as its STATUSTEXT says it (onboard.state_machine.Event.text)
 _TRANSITION = re.compile(r"^(?P<kind>[\w-]+): (?P<src>[A-Z][A-Z_]*) -> (?P<dst>[A-Z][A-Z_]*) \((?P<why>.*)\)$",
-                         re.S)
+                         re.DOTALL)
 _MAV_STATE = {0: "UNINIT", 1: "BOOT", 2: "CALIBRATING", 3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL",
               6: "EMERGENCY", 7: "POWEROFF", 8: "FLIGHT_TERMINATION"}
 

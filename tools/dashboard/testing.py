@@ -86,9 +86,8 @@ def damaged_run(run_dir: Path, dst_dir: Path) -> tuple[Path, str, int]:
     offset + 200 (QA's corrupted chunk; the summary stays intact).
 
     Returns (the copy, the name of the damaged file, the messages of that chunk)."""
-    from mcap.reader import make_reader
-
     from geol1.protocols.mcap_log import _index_counts
+    from mcap.reader import make_reader
 
     dst_dir = Path(dst_dir)
     dst_dir.mkdir(parents=True, exist_ok=True)
