@@ -922,9 +922,15 @@ def run(args: argparse.Namespace) -> int:
             return 130
         interrupted = stop.is_set()  # (a signal after the flight ended does not void its summary)
         s = None if interrupted else summarize(res, out, lockstep)
-        if dash is not None and hasattr(dash, "close"):
-            dash.close()
-            dash = None
+        if not interrupted:
+            print(table(s))
+            if s.get("gcs"):
+                from geol1.protocols.gcs import summary_line
+
+                print(f"sil: {summary_line(s['gcs'])}")
+            print(f"sil: logs and summary in {out}/", flush=True)
+        if dash is not None and not interrupted:
+            _keep_dashboard(dash, out, stop)
     finally:
         if dash is not None and hasattr(dash, "close"):
             dash.close()
@@ -932,10 +938,23 @@ def run(args: argparse.Namespace) -> int:
     if interrupted:
         print("sil: interrupted; logs closed", file=sys.stderr)
         return 130
-    print(table(s))
-    if s.get("gcs"):
-        from geol1.protocols.gcs import summary_line
-
-        print(f"sil: {summary_line(s['gcs'])}")
-    print(f"sil: logs and summary in {out}/")
     return 0
+
+
+def _keep_dashboard(dash: Any, out: Path, stop: Any) -> None:
+    """After the flight: at a terminal the dashboard (following the run directory) shows the
+    finished flight until Ctrl-C (QA: it was closed with the flight, its printed URL went dead);
+    elsewhere (a script, CI) it closes with the run, and says how to replay."""
+    proc = getattr(dash, "proc", None)
+    if not (sys.stdin.isatty() and sys.stdout.isatty()) or proc is None:
+        print(f"sil: dashboard closed with the run (not a terminal); replay: geol1 dashboard --log {out}",
+              file=sys.stderr)
+        return
+    print(f"sil: the dashboard stays at {getattr(dash, 'url', '?')} with the finished flight; Ctrl-C closes it",
+          flush=True)
+    old_int = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        while not stop.is_set() and proc.poll() is None:
+            time.sleep(0.2)
+    finally:
+        signal.signal(signal.SIGINT, old_int)

@@ -764,3 +764,45 @@ def test_run_directories_are_fresh_and_a_reused_out_holds_only_the_new_run(tmp_p
     assert "replacing the previous run's files" in p.stderr and "plant.mcap" in p.stderr
     assert not (out / "plant.mcap").exists() and (out / "notes.txt").read_text() == "mine"
     assert is_indexed(out / "flight.mcap") and (out / "summary.json").exists()
+
+
+def test_at_a_terminal_the_dashboard_outlives_the_flight_until_ctrl_c(tmp_path):
+    """`geol1 sil` at a terminal: the summary, then the dashboard keeps serving the finished flight
+    at the printed URL until Ctrl-C (QA: it was closed with the flight, the URL went dead)."""
+    import pty
+    import re
+    import urllib.request
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: geol1 sil on the pty (stdin and stdout are a terminal)
+        os.execv(sys.executable, [sys.executable, "-m", "geol1.tools.cli", "sil", "--bus", "inproc", "--quiet",
+                                  "--duration", "0.5", "--out", str(tmp_path / "run")])
+    buf = b""
+    t0 = time.monotonic()
+    try:
+        while b"Ctrl-C closes it" not in buf and time.monotonic() - t0 < 120:
+            try:
+                buf += os.read(fd, 4096)
+            except OSError:
+                break
+        text = buf.decode(errors="replace")
+        assert "|x - x_d| mean" in text and "Ctrl-C closes it" in text, text[-2000:]
+        url = re.search(r"stays at (http://\S+)", text).group(1)
+        status = None
+        while status is None and time.monotonic() - t0 < 120:  # (it may still be starting)
+            try:
+                with urllib.request.urlopen(url, timeout=30) as r:  # served after the flight
+                    status = r.status
+            except OSError:
+                time.sleep(0.5)
+        assert status == 200
+        os.kill(pid, signal.SIGINT)
+        _, status = os.waitpid(pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0
+    finally:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        os.close(fd)
