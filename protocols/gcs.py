@@ -286,12 +286,13 @@ class GcsBridge:
                                 mavlink_version=3)
         self.forward(f)
 
-    def _answer(self, command: int, result: int, gcs_sys: int, gcs_comp: int, text: str = "") -> None:
+    def _answer(self, command: int, result: int, gcs_sys: int, gcs_comp: int, text: str = "",
+                severity: int = dialect.MAV_SEVERITY_INFO) -> None:
         """The bridge's own COMMAND_ACK (+ STATUSTEXT `text`), from `system_id`/`component_id`."""
         with self._lock:
             ack = self.codec.pack("COMMAND_ACK", command=command, result=result,
                                   target_system=gcs_sys, target_component=gcs_comp)
-            st = self.codec.pack("STATUSTEXT", severity=dialect.MAV_SEVERITY_INFO, text=text[:50]) if text else None
+            st = self.codec.pack("STATUSTEXT", severity=severity, text=text[:50]) if text else None
         self.forward(ack)
         if st is not None:
             self.forward(st)
@@ -332,7 +333,8 @@ class GcsBridge:
             if not self.vehicle_live:
                 self.rejected_not_ready += 1
                 self.commands.append((cmd, msg.param1, msg.param2, dialect.MAV_RESULT_TEMPORARILY_REJECTED))
-                self._answer(cmd, dialect.MAV_RESULT_TEMPORARILY_REJECTED, *src, "vehicle starting: retry later")
+                self._answer(cmd, dialect.MAV_RESULT_TEMPORARILY_REJECTED, *src, "vehicle starting: retry later",
+                             dialect.MAV_SEVERITY_WARNING)
                 return
             bus, key = self._relay
             with self._lock:
@@ -369,7 +371,8 @@ class GcsBridge:
                 self.commands[p[3]] = (old[0], old[1], old[2], dialect.MAV_RESULT_FAILED)
         for c, p in due:
             self.acks_timed_out += 1
-            self._answer(c, dialect.MAV_RESULT_FAILED, p[1], p[2], f"no ack from the vehicle in {self.ack_timeout_s:g} s")
+            self._answer(c, dialect.MAV_RESULT_FAILED, p[1], p[2], f"no ack from the vehicle in {self.ack_timeout_s:g} s",
+                         dialect.MAV_SEVERITY_WARNING)
         return len(due)
 
     def summary(self) -> dict[str, Any]:
