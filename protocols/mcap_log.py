@@ -654,13 +654,25 @@ def _iter_raw(path: str | Path, damage: list[str] | None = None,
                                  "without its data end and footer (a writer stopped early)", None))
                     break
                 op, ln = struct.unpack("<BQ", head)
+                known = op in _OPCODES
                 if offset + 9 + ln > size:
                     flush_bad()
-                    note(_damage(f"truncated after {n} messages: the record at byte {offset} "
-                                 f"(opcode {op:#04x}, {9 + ln} bytes) ends past the file's end "
-                                 f"(byte {size}; a writer stopped early, or a damaged record "
-                                 "length: what follows is not read)", None))
+                    if known:
+                        note(_damage(f"truncated after {n} messages: the record at byte {offset} "
+                                     f"(opcode {op:#04x}, {9 + ln} bytes) ends past the file's end "
+                                     f"(byte {size}; a writer stopped early, or a damaged record "
+                                     f"length: the {size - offset} bytes from there are not read)", None))
+                    else:
+                        note(_damage(f"damaged after {n} messages: byte {offset} holds no MCAP record "
+                                     f"(opcode {op:#04x}, a length past the file's end): the "
+                                     f"{size - offset} bytes from there are not read", None))
                     break
+                if not known:  # (our writer writes none; a private record, or damage: said)
+                    flush_bad()
+                    note(_damage(f"a record of unknown opcode {op:#04x} at byte {offset} ({9 + ln} bytes) "
+                                 "skipped (damage, or another writer's private record)", None))
+                    offset += 9 + ln
+                    continue
                 body = fh.read(ln)
                 offset += 9 + ln
                 if op != Opcode.MESSAGE_INDEX:
@@ -711,6 +723,15 @@ def _iter_raw(path: str | Path, damage: list[str] | None = None,
             flush_bad()
     if orphans:
         note(_damage(f"{orphans} messages of channels defined in a lost chunk are dropped", orphans))
+
+
+def _opcodes() -> frozenset[int]:
+    from mcap.opcode import Opcode
+
+    return frozenset(int(o) for o in Opcode)
+
+
+_OPCODES = _opcodes()
 
 
 def _summary(path: str | Path) -> Any:

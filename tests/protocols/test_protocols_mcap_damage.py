@@ -12,6 +12,8 @@ import pytest
 from geol1.protocols.codec import Codec
 from geol1.protocols.mcap_log import McapLogger, is_indexed, iter_records, read_metadata, recover
 from geol1.tools.cli import main as geol1_main
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 KEY = "geol1/q/plant/HIL_SENSOR"
@@ -210,3 +212,44 @@ def test_merge_carries_the_common_metadata_and_names_disagreements(tmp_path, cap
     assert read_metadata(m) == {"geol1": {"scenario": "hover", "bus": "zenoh"}}
     assert "disagree on metadata 'seed' ('1': plant.mcap; '2': onboard.mcap): left out" in o.err
     assert "metadata: scenario=hover, bus=zenoh" in o.out
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    p = tmp_path_factory.mktemp("dmg") / "f.mcap"
+    cis = _log(p, 600)
+    originals = {(r.topic, r.log_time, r.data) for r in iter_records(p)}
+    assert len(originals) == 600
+    data_end = cis[-1].chunk_start_offset + cis[-1].chunk_length + cis[-1].message_index_length
+    return p.read_bytes(), cis[0].chunk_start_offset, data_end, originals
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(where=st.floats(0.0, 1.0, exclude_max=True), n=st.integers(1, 64), seed=st.integers(0, 255))
+def test_any_damage_in_the_data_reads_intact_messages_and_accounts_for_the_rest(
+        small_log, tmp_path, where, n, seed):
+    """Bytes overwritten anywhere in an indexed log's chunks or message indexes: the reader never
+    raises, yields only messages exactly as written, and says what it lost — the yielded and the
+    lost add up to the whole log whenever the damaged chunks' message indexes still read."""
+    data, start, end, originals = small_log
+    off = start + int(where * (end - start))
+    bad = bytearray(data)
+    bad[off:off + n] = bytes((b ^ (seed | 1)) for b in bad[off:off + n])
+    p = tmp_path / f"d{off}_{n}_{seed}.mcap"
+    p.write_bytes(bytes(bad))
+    damage: list[str] = []
+    got = [(r.topic, r.log_time, r.data) for r in iter_records(p, damage)]
+    assert set(got) <= originals and len(set(got)) == len(got)  # nothing garbled, nothing twice
+    if len(got) < len(originals):
+        assert damage, "messages went missing without a word"
+    if all(d.lost is not None for d in damage):
+        assert len(got) + sum(d.lost for d in damage) == len(originals), damage
+    # the same file without its summary (a killed writer): read record by record
+    cut = tmp_path / f"c{off}_{n}_{seed}.mcap"
+    cut.write_bytes(bytes(bad[:end]))
+    damage = []
+    got = [(r.topic, r.log_time, r.data) for r in iter_records(cut, damage)]
+    assert set(got) <= originals and len(set(got)) == len(got)
+    assert damage  # its end without a data end record at least
+    if len(got) < len(originals):  # then something besides that end is named
+        assert any("the file ends at byte" not in d for d in damage), damage
