@@ -10,11 +10,13 @@ STATUSTEXT (`FORWARD`).
 What the GCS sees is one coherent stream per sender (system, component):
 
 * every frame the bridge sends is re-sequenced per sender at the bridge (`reframe`: header
-  sequence, CRC and, for a signed frame, the signature with the bridge's key), so the GCS's
-  sequence counts what the bridge sent it: a gap is a datagram lost between bridge and GCS. The
-  bus frames' own sequences count every message of the sender (the plant's 1 kHz HIL_SENSOR
-  included) and arrive from several zenoh threads, so forwarded as they were they showed gaps
-  and reordering for almost every frame. A signed frame without the key passes unchanged;
+  sequence and CRC), so the GCS's sequence counts what the bridge sent it: a gap is a datagram
+  lost between bridge and GCS. The bus frames' own sequences count every message of the sender
+  (the plant's 1 kHz HIL_SENSOR included) and arrive from several zenoh threads, so forwarded as
+  they were they showed gaps and reordering for almost every frame. With a signing `key` every
+  frame sent is signed by the bridge (its link id, one strictly increasing timestamp): a GCS
+  with signing set up drops unsigned frames (pymavlink does by default), and bus telemetry is
+  unsigned. Without a key a signed frame passes unchanged (its signature covers the sequence);
 * HEARTBEAT: a process's start-up heartbeats (published at a negative time, before its loop
   runs; 50 Hz) at most one per sender every `HB_MIN_INTERVAL_S` unless its content changed; the
   loop's own 1 Hz (of its clock: faster in a lockstep run above real time) all;
@@ -51,8 +53,8 @@ Two ways to act on it:
   is forwarded only while a GCS command with its command id is pending (and the ack's target is
   0 or that GCS's system).
 
-With a signing `key`, commands must be signed (codec.SIGNED_MSGS) and what the bridge originates
-is signed; forwarded bus telemetry keeps its own framing but for the sequence (above). Bad
+With a signing `key`, commands must be signed (codec.SIGNED_MSGS; relayed with the GCS's own
+signature, which the onboard checks) and every frame to the GCS is signed (above). Bad
 datagrams are counted in `stats` and the first one is said on stderr; send errors are counted
 (`send_errors`) and the first is said on stderr; `summary()` has every count.
 
@@ -81,6 +83,7 @@ from geol1.protocols.codec import (
     _crc16,
     dialect,
     frame_intact,
+    signing_timestamp,
 )
 
 FORWARD = ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "SYS_STATUS", "STATUSTEXT")
@@ -126,23 +129,26 @@ def check_target(url: str) -> tuple[str, str, int]:
     return mode, ip, port
 
 
-def reframe(frame: bytes, seq: int, secret: bytes | None = None) -> bytes | None:
-    """`frame` with header sequence `seq`: CRC recomputed and, for a signed frame, the signature
-    recomputed with `secret` (same link id and timestamp; MAVLink 2 signature = the first 6 bytes
-    of SHA-256(secret + header + payload + CRC + link id + timestamp)). None when `frame` is not
-    one intact MAVLink 2 frame of the dialect, or is signed and there is no `secret`."""
+def reframe(frame: bytes, seq: int, sign: tuple[bytes, int, int] | None = None) -> bytes | None:
+    """`frame` with header sequence `seq` and its CRC recomputed; with `sign` = (secret, link id,
+    timestamp), signed anew with them (an unsigned frame gains the signature, a signed one's is
+    replaced; MAVLink 2 signature = the first 6 bytes of SHA-256(secret + header + payload + CRC +
+    link id + timestamp)). None when `frame` is not one intact MAVLink 2 frame of the dialect, or
+    is signed and `sign` is None (its signature covers the old sequence)."""
     if not frame_intact(frame):
         return None
-    signed = frame[2] & _SIGNED
-    if signed and secret is None:
+    end = 12 + frame[1]
+    if frame[2] & _SIGNED and sign is None:
         return None
-    b = bytearray(frame)
+    b = bytearray(frame[:end])
     b[4] = seq & 0xFF
-    end = 12 + b[1]
+    b[2] = _SIGNED if sign is not None else 0
     cls = MSG_IDS[b[7] | (b[8] << 8) | (b[9] << 16)]
     b[end - 2:end] = _crc16(_EXTRA[cls.crc_extra], _crc16(bytes(b[1:end - 2]))).to_bytes(2, "little")
-    if signed:
-        b[end + 7:end + 13] = hashlib.sha256(secret + bytes(b[:end + 7])).digest()[:6]
+    if sign is not None:
+        secret, link_id, ts = sign
+        b += bytes((link_id,)) + ts.to_bytes(6, "little")
+        b += hashlib.sha256(secret + bytes(b)).digest()[:6]
     return bytes(b)
 
 
@@ -160,7 +166,8 @@ class GcsBridge:
             codec = Codec(system_id, component_id, key=key, signed_msgs=SIGNED_MSGS | BRIDGE_MSGS)
         self.codec = codec
         self._bus_codec = Codec(system_id, component_id)  # reads the bus's (unsigned) COMMAND_ACKs
-        self._secret = key.secret if key is not None else None
+        self._key = key
+        self._sign_ts = 0  # the last signing timestamp used (one counter: strictly increasing per stream)
         self.system_id = system_id
         self.component_id = component_id
         self.on_arm = on_arm
@@ -213,7 +220,11 @@ class GcsBridge:
         with self._send_lock:
             sender = (frame[5], frame[6]) if len(frame) >= 12 else (0, 0)
             seq = self._seq.get(sender, 0)
-            out = reframe(frame, seq, self._secret)
+            sign = None
+            if self._key is not None:
+                self._sign_ts = max(self._sign_ts + 1, signing_timestamp())
+                sign = (self._key.secret, self._key.link_id, self._sign_ts)
+            out = reframe(frame, seq, sign)
             if out is None:
                 self.unsequenced += 1
             else:

@@ -19,7 +19,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from geol1.onboard.node import command_name  # noqa: E402
 from geol1.protocols.bus import InProcNetwork, Node, SimClock  # noqa: E402
-from geol1.protocols.codec import Codec, SigningKey  # noqa: E402
+from geol1.protocols.codec import Codec, SigningKey, signing_timestamp  # noqa: E402
 from geol1.protocols.gcs import GcsBridge, check_target, reframe, summary_line  # noqa: E402
 from proto_util import free_port, wait_for  # noqa: E402
 
@@ -182,22 +182,44 @@ def test_loop_heartbeats_pass_unthrottled_and_a_changed_one_at_once(rig):
     assert [h.base_mode for h in got] == [128, 128, 128, 0]
 
 
-def test_reframe_resequences_and_resigns():
+def test_reframe_resequences_and_signs():
     key = SigningKey(bytes(range(32)), link_id=3)
-    signer = Codec(255, 190, key=key)
-    f = signer.pack("COMMAND_LONG", target_system=1, command=400, param1=1.0)
-    g = reframe(f, 77, key.secret)
+    ts = signing_timestamp()
+    f = Codec(255, 190, key=key).pack("COMMAND_LONG", target_system=1, command=400, param1=1.0)
+    g = reframe(f, 77, (key.secret, 3, ts + 10))
     assert g is not None and g[4] == 77 and g[:4] == f[:4] and g[5:-15] == f[5:-15]  # header, payload
-    assert g[-13:-6] == f[-13:-6] and g[-6:] != f[-6:]  # same link id and timestamp, new signature
+    assert g[-13] == 3 and int.from_bytes(g[-12:-6], "little") == ts + 10
     m = Codec(1, 1, key=key).decode(g)  # CRC and signature verify with the shared key
     assert m is not None and m.get_seq() == 77 and m.command == 400
-    assert reframe(f, 77) is None  # signed, no key: cannot re-sign
+    assert reframe(f, 77) is None  # signed, no key: its signature covers the old sequence
     bad = Codec(1, 1, key=key)
-    assert bad.decode(reframe(f, 78, bytes(32))) is None and bad.stats.bad_signature == 1
+    assert bad.decode(reframe(f, 78, (bytes(32), 3, ts + 11))) is None and bad.stats.bad_signature == 1
     u = Codec(1, 200).pack("LOCAL_POSITION_NED", x=1.5)
     m = Codec(1, 1).decode(reframe(u, 200))
     assert m.get_seq() == 200 and m.x == 1.5
+    m = Codec(1, 1, key=key).decode(reframe(u, 5, (key.secret, 3, ts + 12)))  # unsigned -> signed
+    assert m is not None and m.get_seq() == 5 and m.x == 1.5 and m.get_signed()
     assert reframe(b"\xfd\x05\x00junk", 1) is None
+
+
+def test_with_a_key_every_frame_reaches_a_signing_gcs(rig):
+    """pymavlink with signing set up drops unsigned frames: the bridge signs the bus's telemetry
+    and the onboard's ack, and relays the GCS's signed command with its own signature."""
+    key = SigningKey(bytes(range(32)))
+    r = rig(key=key)
+    r.gcs.setup_signing(key.secret, sign_outgoing=True)
+    r.onboard.send("HEARTBEAT", t_pub=0.0, **ONBOARD_HB)  # unsigned on the bus
+    r.plant.send("LOCAL_POSITION_NED", x=2.5)
+    hb = r.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+    assert hb is not None and hb.get_signed() and hb.custom_mode == 77
+    p = r.gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+    assert p is not None and p.get_signed() and p.x == 2.5
+    r.gcs.mav.command_long_send(1, 1, R.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+    (m,) = r.take_commands()
+    assert m.get_header().incompat_flags & 1  # the GCS's own signed frame, for the onboard to check
+    r.onboard.send("COMMAND_ACK", command=R.MAV_CMD_NAV_LAND, result=0)
+    ack = r.gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+    assert ack is not None and ack.get_signed() and ack.result == R.MAV_RESULT_ACCEPTED
 
 
 def test_a_bad_target_is_an_error_at_start():
