@@ -279,11 +279,14 @@ def test_summary_shows_a_small_psi_and_deadline_misses_per_process(flight_log, t
 
         async def check() -> str:
             async with ViserClient(srv.url) as c:
+                # the summary of the whole flight: once decoding is done (partial flights are
+                # shown while a log decodes)
                 assert await c.until(
-                    lambda st: any("figure (whole log)" in str(g["props"].get("_markdown", ""))
+                    lambda st: any(str(g["props"].get("_markdown", "")).startswith("decoded ")
                                    for g in st.gui.values()),
-                    timeout=30,
+                    timeout=60,
                 )
+                await c.pump(0.5)
                 return next(str(g["props"]["_markdown"]) for g in c.state.gui.values()
                             if "figure (whole log)" in str(g["props"].get("_markdown", "")))
 
