@@ -186,7 +186,13 @@ def test_the_scrub_slider_carries_the_event_marks(served, flight):
                 except KeyError:
                     return False
 
-            assert await c.until(marked)
+            assert await c.until(  # the whole flight's marks: once decoding is done
+                lambda st: marked(st) and any(
+                    str(g["props"].get("_markdown", "")).startswith("decoded ") for g in st.gui.values()
+                ),
+                timeout=60,
+            )
+            await c.pump(0.3)
             slider = c.state.find_gui("GuiSliderMessage", "t [s]")
             return list(c.state.gui[slider]["props"]["_marks"])
 
