@@ -1,9 +1,12 @@
 """What every process shell (`geol1 plant|onboard|ground`) opens the same way.
 
 The Zenoh session from the shared command-line flags (`--zenoh-config FILE`, else peer mode
-listening on `--listen` / 127.0.0.1 and connecting to `--connect`), the process's own MCAP log
-in `--out` (unless `--no-log`), SIGINT/SIGTERM turned into a stop flag the loop polls (`StopFlag`: no lock in the handler), and
-optionally SCHED_FIFO (`--rt-priority N`, what `geol1 sil` asks for in real time).
+listening on `--listen` / the interface facing `--connect` / 127.0.0.1, and connecting to
+`--connect`; `zenoh_bus.zenoh_config`), refused when another process of the same vehicle and
+role is already on the bus; the process's own MCAP log in `--out` (unless `--no-log`), opened
+after the bus; SIGINT/SIGTERM turned into a stop flag the loop polls (`StopFlag`: no lock in
+the handler); optionally SCHED_FIFO (`--rt-priority N`, what `geol1 sil` asks for in real
+time); the MAVLink signing key of `--key FILE` (`signing_key`).
 """
 
 from __future__ import annotations
@@ -54,8 +57,11 @@ def add_process_arguments(
     g.add_argument("--zenoh-cpus", default=None, metavar="LIST",
                    help="CPUs (comma list) for this process's zenoh threads; the main thread keeps its own "
                         "(geol1 sil --lockstep on 2 CPUs: see tools.sil.zenoh_cpu_plan)")
-    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
-    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; default: port 0 on the interface "
+                        "facing the --connect endpoints, tcp/127.0.0.1:0 without any)")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint of a peer or router to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
 
 
 def signing_key(args: argparse.Namespace) -> bytes | None:
@@ -184,21 +190,23 @@ def parse_cpus(text: str | None, what: str) -> set[int] | None:
     return cpus
 
 
-def open_bus(vehicle: str, process: str, zcfg: Any, zenoh_cpus: set[int] | None = None) -> ZenohBus:
-    """The process's `ZenohBus`; with `zenoh_cpus`, zenoh's threads (created as the session opens,
+def open_bus(vehicle: str, process: str, zcfg: Any, zenoh_cpus: set[int] | None = None, *,
+             exclusive: bool = True) -> ZenohBus:
+    """The process's `ZenohBus`, refused (`exclusive`, ValueError) when another process of this
+    vehicle and role is already on the bus (`ZenohBus(exclusive=True)`); with `zenoh_cpus`, zenoh's threads (created as the session opens,
     inheriting the opening thread's CPU mask) run there while the main thread keeps its CPUs.
     Why (tools.sil.zenoh_cpu_plan): on this 2-CPU VM a frame that wakes a thread on the other
     CPU costs ~20 us of the waker's time, and a process's own TX thread on its CPU preempts it on
     every put."""
     if not zenoh_cpus or not hasattr(os, "sched_setaffinity"):
-        return ZenohBus(vehicle, process, zcfg)
+        return ZenohBus(vehicle, process, zcfg, exclusive=exclusive)
     main = os.sched_getaffinity(0)
     try:
         os.sched_setaffinity(0, zenoh_cpus)
     except OSError as exc:
         raise ValueError(f"--zenoh-cpus: cannot run on CPUs {sorted(zenoh_cpus)}: {exc}") from None
     try:
-        bus = ZenohBus(vehicle, process, zcfg)
+        bus = ZenohBus(vehicle, process, zcfg, exclusive=exclusive)
     finally:
         os.sched_setaffinity(0, main)
     bus.zenoh_cpus = sorted(zenoh_cpus)  # type: ignore[attr-defined]  (for the summary)

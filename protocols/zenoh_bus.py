@@ -30,6 +30,7 @@ import json
 import math
 import os
 import re
+import socket
 import struct
 import threading
 import time
@@ -137,13 +138,45 @@ def load_config_file(file: str | Path, flag: str = "--zenoh-config") -> zenoh.Co
         raise ValueError(f"{flag} {file}: {zenoh_error(exc)}") from None
 
 
+def default_listen(connect: Sequence[str]) -> list[str]:
+    """Where a peer listens without --listen: port 0 on the address of the interface facing each
+    IP --connect endpoint (tcp/10.77.0.1:0 on a ground laptop connecting to tcp/10.77.0.2:7447;
+    tcp/127.0.0.1:0 when connecting to 127.0.0.1), else tcp/127.0.0.1:0.
+
+    Why: a peer gossips its listen locators to the peers it connects to, and two peers talk only
+    over a direct link (zenoh's peers do not forward between two others). The former default,
+    127.0.0.1 whatever the connect endpoint, told the ground laptop a vehicle-side locator it could
+    not reach, so the ground and the onboard never heard each other (QA, two network namespaces).
+    Interface facing = the source address the kernel picks for the destination (a connected UDP
+    socket; nothing is sent). Hostnames are resolved; an unresolvable or unroutable endpoint adds
+    nothing (zenoh then reports or retries the connect itself)."""
+    out: list[str] = []
+    for ep in connect:
+        proto, _, rest = str(ep).partition("/")
+        if proto not in _HOST_PORT:
+            continue
+        host, _, port = rest.split("?")[0].split("#")[0].rpartition(":")
+        try:
+            fam, _, _, _, sa = socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_DGRAM)[0]
+            with socket.socket(fam, socket.SOCK_DGRAM) as s:
+                s.connect(sa)
+                local = s.getsockname()[0]
+        except (OSError, ValueError, IndexError):
+            continue
+        e = f"{'udp' if proto == 'udp' else 'tcp'}/{f'[{local}]' if ':' in local else local}:0"
+        if e not in out:
+            out.append(e)
+    return out or ["tcp/127.0.0.1:0"]
+
+
 def zenoh_config(*, mode: str | None = None, listen: Sequence[str] | None = None,
                  connect: Sequence[str] | None = None, file: str | Path | None = None,
                  multicast: bool = False, lowlatency: bool = False) -> zenoh.Config:
     """A zenoh.Config: the file (JSON5) when given, else peer/TCP-loopback/no-multicast.
 
     Endpoints and mode given explicitly (not None) override the file's (`--listen` and `--connect`
-    with `--zenoh-config`); without a file, mode defaults to peer and listen to tcp/127.0.0.1:0.
+    with `--zenoh-config`); without a file, mode defaults to peer and listen to port 0 on the
+    interface facing the connect endpoints (`default_listen`; tcp/127.0.0.1:0 without any).
     Bad endpoints, modes and files are ValueErrors naming the flag (--listen, --connect,
     --zenoh-config FILE), and so is a session that then fails to open (`open_session`)."""
     flags = tuple([("--listen", e) for e in (listen or ())] + [("--connect", e) for e in (connect or ())])
@@ -162,7 +195,7 @@ def zenoh_config(*, mode: str | None = None, listen: Sequence[str] | None = None
     cfg = zenoh.Config()
     _insert(cfg, "mode", mode or "peer", "mode")
     _insert(cfg, "scouting/multicast/enabled", bool(multicast), "multicast")
-    _insert(cfg, "listen/endpoints", list(("tcp/127.0.0.1:0",) if listen is None else listen), "--listen")
+    _insert(cfg, "listen/endpoints", default_listen(connect or ()) if listen is None else list(listen), "--listen")
     _insert(cfg, "connect/endpoints", list(connect or ()), "--connect")
     # zenoh's default keeps 2 batches per priority and drops after waiting 1 ms: an express
     # control frame is then lost whenever the TX thread is descheduled for ~2 ms (seen on a
@@ -338,14 +371,34 @@ def _unpack(s: Any) -> tuple[str, bytes, float]:
 class ZenohBus(Bus):
     """A Zenoh session for one process: frames on ``geol1/<vehicle>/<process>/<MSG>``."""
 
+    #: how long an exclusive bus waits for another holder of its token: zenoh.open returns before
+    #: the peers gossip introduces are connected (a peer forwards neither the other peers' tokens
+    #: nor a liveliness query to them), ~1 ms later on loopback (measured: 0.5-2 ms)
+    EXCLUSIVE_WAIT_S = 0.5
+
     def __init__(self, vehicle: str, process: str, config: zenoh.Config | None = None, *,
-                 clock: Clock | None = None, capacity: int = 4096) -> None:
+                 clock: Clock | None = None, capacity: int = 4096, exclusive: bool = False) -> None:
+        """`exclusive`: refuse (ValueError, session closed) when another session already holds
+        this vehicle's and process's liveliness token (`holders`): a second onboard of a vehicle
+        mixed its ~1 kHz disarmed actuator frames with the real one's (QA: the vehicle fell).
+        Two processes opening within the same ~ms can both pass (the query precedes the token)."""
         self.vehicle = vehicle
         self.process = process
         self.clock = clock if clock is not None else WallClock()
         self.capacity = capacity
         self.alive_key = keys.alive_key(vehicle, process)
         self.session = open_session(config if config is not None else zenoh_config())
+        if exclusive:
+            try:
+                other = self._other_holder(self.EXCLUSIVE_WAIT_S)
+            except BaseException:
+                self.session.close()
+                raise
+            if other is not None:
+                self.session.close()
+                raise ValueError(f"another {process} of vehicle {vehicle!r} is already running ({self.alive_key} "
+                                 f"is alive{', zenoh id ' + other if other else ''}); a second one's frames would "
+                                 f"mix with its frames. Stop it first, or give this one another --vehicle-id")
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._alive: set[str] = set()
@@ -354,6 +407,27 @@ class ZenohBus(Bus):
         self._token = self.session.liveliness().declare_token(self.alive_key)
         self._waker: threading.Thread | None = None
         self._wake_token = os.urandom(16)  # see ZenohSubscription.wake
+
+    def _other_holder(self, wait_s: float) -> str | None:
+        """None, or the zenoh id ("" when zenoh does not say) of a session that holds this bus's
+        liveliness token: a liveliness subscriber with history (the tokens known now, then those
+        of the peers connected within `wait_s`). Called before this bus declares its own."""
+        seen: list[str] = []
+        found = threading.Event()  # (not a signal handler's: set on zenoh's thread)
+
+        def cb(s: Any) -> None:
+            if s.kind == zenoh.SampleKind.PUT and str(s.key_expr) == self.alive_key:
+                info = getattr(s, "source_info", None)
+                zid = getattr(info, "source_id", None) if info is not None else None
+                seen.append(str(getattr(zid, "zid", zid)) if zid is not None else "")
+                found.set()
+
+        sub = self.session.liveliness().declare_subscriber(self.alive_key, cb, history=True)
+        try:
+            found.wait(wait_s)
+        finally:
+            sub.undeclare()
+        return seen[0] if seen else None
 
     def waker(self) -> None:
         """Start (once) the thread that wakes this bus's waiting subscriptions every `WAKE_S`:
@@ -468,7 +542,8 @@ def add_arguments(parser: Any) -> None:
     g.add_argument("--zenoh-config", metavar="FILE",
                    help="Zenoh JSON5 config (replaces the default; --listen/--connect override its endpoints)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:0)")
+                   help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; default: port 0 on the interface "
+                        "facing the --connect endpoints, tcp/127.0.0.1:0 without any)")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="connect endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
 

@@ -95,3 +95,44 @@ def test_stop_flag_reads_like_an_event():
     assert not s.is_set() and s.wait(0.0) is False and s.wait(0.05) is False
     s.set()
     assert s.is_set() and s.wait() is True and s.wait(0.0) is True
+
+
+# ---- one process per vehicle and role ------------------------------------------------------
+def test_a_second_process_of_a_vehicle_and_role_is_refused(tmp_path):
+    """A hub (plant) listens, an onboard of vehicle `dupq` connects to it; a second `geol1 onboard`
+    of `dupq` through the same hub is refused on one line naming the vehicle and role (QA: it
+    joined silently and its disarmed actuator frames mixed with the real one's), before its log
+    is opened; an exclusive bus of another vehicle, or after the first has gone, opens. (The
+    processes listen, as by default: a peer does not forward another peer's token, so the check
+    sees the first onboard over the direct link gossip makes, protocols.zenoh_bus.default_listen.)"""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    hub = ZenohBus("dupq", "plant", zenoh_config(listen=[ep]))
+    first = ZenohBus("dupq", "onboard", zenoh_config(connect=[ep]), exclusive=True)
+    try:
+        p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "onboard", "--vehicle-id", "dupq",
+                            "--connect", ep, "--duration", "5", "--out", str(tmp_path)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+        last = p.stderr.strip().splitlines()[-1]
+        assert last.startswith("geol1 onboard: error: another onboard of vehicle 'dupq' is already running"), last
+        assert not (tmp_path / "onboard.mcap").exists()  # (it would have truncated the first one's log)
+        with pytest.raises(ValueError, match="another onboard of vehicle 'dupq'"):
+            ZenohBus("dupq", "onboard", zenoh_config(connect=[ep]), exclusive=True)
+        ZenohBus("dupq2", "onboard", zenoh_config(connect=[ep]), exclusive=True).close()
+        ZenohBus("dupq", "ground", zenoh_config(connect=[ep]), exclusive=True).close()
+        first.close()
+        first = None
+        again = None
+        deadline = time.monotonic() + 30  # (the token goes with the session, within ms)
+        while again is None:
+            try:
+                again = ZenohBus("dupq", "onboard", zenoh_config(connect=[ep]), exclusive=True)
+            except ValueError:
+                assert time.monotonic() < deadline, "the closed onboard's token never went"
+                time.sleep(0.1)
+        again.close()
+    finally:
+        if first is not None:
+            first.close()
+        hub.close()
