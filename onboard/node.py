@@ -982,29 +982,33 @@ class OnboardNode:
             sp = Setpoint.make(t if t_sp is None else t_sp, m.F, m.psi, m.Omega_d, m.dOmega_d)
             new_sp = core.on_setpoint(sp) or new_sp
         cmds = []
+        senders = []  # (sysid, compid) of each command: its COMMAND_ACK is addressed to it
         if self._hw_events is not None and self.backend.killed and core.sm.armed:
             cmds.append(("kill", -1))  # the RC kill switch cut the motors: the state machine follows
+            senders.append((0, 0))
         for sub in (self.cmd_sub, self.gcs_cmd_sub):
             first = sub.poll()
             if first is None:
                 continue
             for m in [first, *sub.drain()]:  # all of this tick's commands first, then the acks
                 name = command_name(m)
+                to = (m.get_srcSystem(), m.get_srcComponent())
                 if name is None:
-                    self._ack(int(m.command), MAV_RESULT_UNSUPPORTED, t)
+                    self._ack(int(m.command), MAV_RESULT_UNSUPPORTED, t, to)
                 else:
                     cmds.append((name, int(m.command)))
+                    senders.append(to)
         tel_tick = k % self.cfg.telemetry_every == 0
         out = core.tick(imu, t, cmds, new_sp, truth, want_tel=tel_tick)
         if out.T is None:
             self.backend.motors_safe(k)
         else:
             self.backend.write_thrusts(out.T, k)
-        for cmd_id, name in out.acks:
+        for (cmd_id, name), to in zip(out.acks, senders):
             if cmd_id < 0:
                 continue  # the backend's own (RC kill): nobody to acknowledge
             ok = name is not None and not any(e.kind == "refused" for e in out.events)
-            self._ack(cmd_id, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED, t)
+            self._ack(cmd_id, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED, t, to)
         if self._hw_events is not None:  # the hardware's own news (IMU fallback, RC kill, ...): logged, said
             st = core.sm.state
             for sev, text in self._hw_events():
@@ -1036,8 +1040,9 @@ class OnboardNode:
         self.k = k
         self.ticks += 1
 
-    def _ack(self, cmd_id: int, result: int, t: float) -> None:
-        self.publish(self._M.MAVLink_command_ack_message(cmd_id, result, 0, 0, 0, 0), t)
+    def _ack(self, cmd_id: int, result: int, t: float, to: tuple[int, int] = (0, 0)) -> None:
+        """COMMAND_ACK addressed to the command's sender (target_system, target_component)."""
+        self.publish(self._M.MAVLink_command_ack_message(cmd_id, result, 0, 0, to[0], to[1]), t)
 
     def link_dropped(self) -> int:
         return int(sum(getattr(lk, "counters").dropped for lk in self.links))

@@ -66,3 +66,32 @@ def test_an_unsigned_ground_is_not_obeyed_by_a_signing_onboard():
 def test_without_a_key_nothing_is_required():
     ob = _fly(None, None, gcs_frames=[(300, Codec(255, 190).encode(KILL))])
     assert ob.core.sm.state.name == "DISARMED"  # the kill (unsigned, no key configured) is obeyed
+
+
+def test_command_acks_are_addressed_to_the_commands_sender():
+    """COMMAND_ACK carries the commanding system/component as its target (QA: 0/0, so a GCS
+    bridge could not tell an ack to the ground's command from one to its own)."""
+    acks = []
+    sc = load_scenario("hover")
+    net = InProcNetwork(SimClock())
+    net.tap("geol1/quad0/onboard/COMMAND_ACK", lambda k, f, t: acks.append(Codec(9, 9).decode(f)))
+    onboard = OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(sc.section("onboard")), sc.vehicle, lockstep=False)
+    ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle, lockstep=False,
+                        duration=60.0)
+    sensors, gcs = net.bus("quad0", "plant"), net.bus("quad0", "gcs")
+    codec = Codec(1, 200)
+    for i in range(1, 400):
+        t = i * 1e-3
+        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
+            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        if i % 4 == 0:
+            sensors.publish(sensors.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
+                i * 1000, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, -1.5, [0.0] * 21)), t)
+        if i == 300:
+            gcs.publish(gcs.key("COMMAND_LONG"), Codec(250, 7).encode(dialect.MAVLink_command_long_message(
+                1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)), t)  # LAND from a GCS at 250/7
+        ground.pump()
+        onboard.pump()
+    by_cmd = {a.command: (a.target_system, a.target_component, a.result) for a in acks}
+    assert by_cmd[400] == (255, 190, 0)  # the ground's arm, accepted
+    assert by_cmd[21] == (250, 7, 0)  # the GCS's land, accepted
