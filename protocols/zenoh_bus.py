@@ -398,7 +398,8 @@ class ZenohBus(Bus):
                 self.session.close()
                 raise ValueError(f"another {process} of vehicle {vehicle!r} is already running ({self.alive_key} "
                                  f"is alive{', zenoh id ' + other if other else ''}); a second one's frames would "
-                                 f"mix with its frames. Stop it first, or give this one another --vehicle-id")
+                                 f"mix with its frames. Stop it first, or give this one another --vehicle-id (a token whose "
+                                 f"process was cut off goes when zenoh's lease ends, 10 s by default)")
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._alive: set[str] = set()

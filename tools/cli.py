@@ -6,7 +6,9 @@ so `geol1 --help` stays fast and a heavy dependency (zenoh, viser) loads only wh
 
 Bad input (a `ValueError`, which `geol1.config.ConfigError` is, or an `OSError` such as a missing
 file) ends a command with one line, `geol1 <command>: error: <message>` (the message names the
-field), and exit code 1; `GEOL1_DEBUG=1` shows the traceback instead.
+field), and exit code 1; `GEOL1_DEBUG=1` shows the traceback instead. Zenoh's errors are turned
+into ValueErrors naming the flag or file where the session is configured and opened
+(`protocols.zenoh_bus`); one that escapes that is still one line here, not a traceback.
 """
 
 from __future__ import annotations
@@ -88,6 +90,13 @@ def main(argv: list[str] | None = None) -> int:
         if os.environ.get(DEBUG_ENV) == "1":
             raise
         print(f"geol1 {name}: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a zenoh.ZError that protocols.zenoh_bus did not turn into a ValueError
+        if type(exc).__name__ != "ZError" or os.environ.get(DEBUG_ENV) == "1":
+            raise
+        from geol1.protocols.zenoh_bus import zenoh_error
+
+        print(f"geol1 {name}: error: zenoh: {zenoh_error(exc)}", file=sys.stderr)
         return 1
 
 

@@ -1,4 +1,5 @@
-"""The process shells' shared pieces (protocols.shell): --key and its loader, the signal stop flag."""
+"""The process shells' shared pieces (protocols.shell): --key and its loader, the signal stop flag,
+one process per vehicle and role."""
 
 import argparse
 import hashlib
@@ -11,10 +12,10 @@ import threading
 import time
 
 import pytest
-from proto_util import free_port
 
 from geol1.protocols.shell import StopFlag, add_process_arguments, signing_key
 from geol1.protocols.zenoh_bus import ZenohBus, zenoh_config
+from proto_util import free_port
 
 
 def _args(*argv):
@@ -77,7 +78,7 @@ def test_signal_storm_stops_the_process(tmp_path, sigs):
                 if p.poll() is not None:
                     break
                 os.kill(p.pid, sigs[i % len(sigs)])
-            out, err = p.communicate(timeout=60)  # generous: a deadlock never ends
+            _, err = p.communicate(timeout=60)  # generous: a deadlock never ends
         finally:
             if p.poll() is None:
                 p.kill()
