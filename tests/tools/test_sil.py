@@ -694,7 +694,7 @@ def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
     from geol1.tools.sil import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--scenario", "hover", "--lockstep", "--duration", "6", "--seed", "1"]
+    common = ["--scenario", "hover", "--lockstep", "--duration", "15", "--seed", "1"]
     procs = {}
     try:
         for n, where in (("plant", ["--listen", ep, "--progress"]), ("onboard", ["--connect", ep]),
@@ -703,8 +703,8 @@ def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
                                          "--out", str(tmp_path / n)], stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, text=True, start_new_session=True)
         t0 = time.monotonic()
-        for line in procs["plant"].stdout:  # ticking
-            if "t = 1" in line or time.monotonic() - t0 > 90:
+        for line in procs["plant"].stdout:  # ticking (its first progress line, by sim or wall time)
+            if "plant: t = " in line or time.monotonic() - t0 > 90:
                 break
         procs["ground"].kill()
         rc = {n: procs[n].wait(timeout=90) for n in ("plant", "onboard")}
