@@ -102,6 +102,9 @@ def open_process(
     """(bus, recorder or None, stop flag (`StopFlag`: SIGINT/SIGTERM set it), output directory or
     None) for one process; `metadata` is added to the log's (scenario, seed)."""
     zcfg = config_from_args(args)  # (bad endpoints and files: ValueErrors naming the flag)
+    # the handlers before the bus: a signal while the session opens (or waits for another holder
+    # of its token) stops the run at its first loop, the log closed, instead of a KeyboardInterrupt
+    stop = stop_on_signals()
     cpus = parse_cpus(getattr(args, "zenoh_cpus", None), "--zenoh-cpus")
     prio = int(getattr(args, "rt_priority", 0) or 0)
     if prio and not 1 <= prio <= 99:
@@ -131,7 +134,7 @@ def open_process(
     except BaseException:
         bus.close()
         raise
-    return bus, rec, stop_on_signals(), out
+    return bus, rec, stop, out
 
 
 class StopFlag:

@@ -72,9 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     name = argv[0]
-    module = importlib.import_module(commands[name][0])
-    sub = argparse.ArgumentParser(prog=f"geol1 {name}", description=commands[name][1])
-    module.add_arguments(sub)
+    try:  # (Ctrl-C while the command's modules load: exit 130, no traceback)
+        module = importlib.import_module(commands[name][0])
+        sub = argparse.ArgumentParser(prog=f"geol1 {name}", description=commands[name][1])
+        module.add_arguments(sub)
+    except KeyboardInterrupt:
+        return 130
     args = sub.parse_args(argv[1:])
     try:
         return int(module.run(args) or 0)
