@@ -71,9 +71,14 @@ def generate_text() -> str:
     return text
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
     import json
 
+    argparse.ArgumentParser(
+        prog="python -m geol1.protocols.generate",
+        description=f"Regenerate {OUT.name} and {STAMP.name} from {XML.name} with the installed pymavlink "
+                    "(overwrites both; a test compares them with the XML)").parse_args(argv)
     text = generate_text()
     OUT.write_text(text)
     STAMP.write_text(json.dumps({"pymavlink": pymavlink_version(), "xml_sha256": xml_sha256()}, indent=2) + "\n")

@@ -110,8 +110,6 @@ def open_process(
     if prio and not 1 <= prio <= 99:
         raise ValueError(f"--rt-priority must be in 1..99 (0: off), got {prio}")
     out = Path(args.out) if args.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
     rt = False
     if prio:  # before zenoh.open: its runtime threads inherit the policy (protocols.rt)
         rt = try_realtime(prio)
@@ -122,6 +120,8 @@ def open_process(
     bus = open_bus(args.vehicle_id, process, zcfg, cpus)
     rec = None
     try:
+        if out is not None:  # (after the bus: a refused second process leaves no empty directory)
+            out.mkdir(parents=True, exist_ok=True)
         if out is not None and not getattr(args, "no_log", False):
             if rt:  # the log's flush thread (it inherits the policy) runs at normal scheduling
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

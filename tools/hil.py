@@ -60,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link", default=None, help="ground<->onboard link profile (default: scenario's or ideal)")
     p.add_argument("--fail-imu", default="", metavar="CHIP:T",
                    help="inject a failure: e.g. mpu9250:5 (the chip stops answering at t = 5 s)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (the summary is still printed)")
 
 
 def _plant_node_class():
@@ -320,12 +320,11 @@ def run(args: argparse.Namespace) -> int:
     s = summarize(res, out, True)
     s.update(res["hil"])
     (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))
-    if not args.quiet:
-        print(table(s).replace("geol1 sil", "geol1 hil --fake-navio2", 1))
-        h = res["hil"]
-        print(f"  drivers: {h['spi_transfers']} SPI transfers at the fake chips, {h['pwm_writes']} PWM "
-              f"duty writes; IMU {h['imu_active']} (fallbacks {h['imu_fallbacks']}); "
-              f"after close PWM {h['pwm_after_close_us']} us")
-        print(f"hil: logs and summary in {out}/")
+    print(table(s).replace("geol1 sil", "geol1 hil --fake-navio2", 1))  # (--quiet: progress only, as sil)
+    h = res["hil"]
+    print(f"  drivers: {h['spi_transfers']} SPI transfers at the fake chips, {h['pwm_writes']} PWM "
+          f"duty writes; IMU {h['imu_active']} (fallbacks {h['imu_fallbacks']}); "
+          f"after close PWM {h['pwm_after_close_us']} us")
+    print(f"hil: logs and summary in {out}/")
     ok = math.isfinite(s.get("pos_err_mean", float("nan")))
     return 0 if ok else 1

@@ -23,9 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("recover", help="rewrite a truncated log (e.g. a killed writer) into an indexed one")
     p.add_argument("file")
     p.add_argument("-o", "--output", required=True)
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p = sub.add_parser("merge", help="merge logs (e.g. a Zenoh lockstep run's plant/onboard/ground.mcap) into one")
     p.add_argument("files", nargs="+")
     p.add_argument("-o", "--output", required=True)
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p = sub.add_parser("export", help="export topics' decoded fields")
     p.add_argument("file")
     p.add_argument("--topic", action="append", required=True,
@@ -60,6 +62,13 @@ def check_mcap(path: str) -> None:
         raise ValueError(f"{path}: not an MCAP file (no MCAP magic bytes)")
 
 
+def _check_new(args: argparse.Namespace) -> None:
+    """An existing -o file is another log: not overwritten without --force (QA: merge replaced an
+    unrelated run's flight.mcap silently)."""
+    if Path(args.output).exists() and not args.force:
+        raise ValueError(f"-o {args.output}: exists (another log?); --force overwrites it")
+
+
 def _merge(args: argparse.Namespace) -> int:
     from geol1.protocols.mcap_log import merge, read_metadata
 
@@ -67,6 +76,7 @@ def _merge(args: argparse.Namespace) -> int:
         check_mcap(f)
     if any(Path(args.output).resolve() == Path(f).resolve() for f in args.files):
         raise ValueError("geol1 log merge: the output must differ from the inputs")
+    _check_new(args)
     # the sources' geol1 metadata (scenario, seed, ...; sil's own merge passes its copy): the keys
     # every source that has them agrees on; a key they disagree on is left out, and said
     vals: dict[str, dict[str, list[str]]] = {}
@@ -156,6 +166,7 @@ def _recover(args: argparse.Namespace) -> int:
     if Path(args.output).resolve() == Path(args.file).resolve():
         print("geol1 log recover: output must differ from input", file=sys.stderr)
         return 2
+    _check_new(args)
     damage: list[str] = []
     n = recover(args.file, args.output, damage)
     for d in damage:  # what was not copied (a truncated tail, a damaged chunk: its messages)
@@ -237,15 +248,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from geol1.protocols.mcap_log import McapLogger
     from geol1.protocols.zenoh_bus import ZenohBus, config_from_args
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    from geol1.protocols.shell import stop_on_signals
+
+    stop = stop_on_signals()  # (lock-free: an Event's set() in a handler deadlocked on a second signal)
     bus = ZenohBus("all", "logger", config_from_args(args))
     log = McapLogger(args.output)
     log.attach(bus, args.key)

@@ -347,6 +347,8 @@ def run_zenoh(scenario: str, *, controller: str | None = None, link: str | None 
 
         parse_target(gcs)  # (a bad URL before any session is open: nothing left running)
     hub = ZenohBus("quad0", "gcs", zenoh_config(listen=[ep]))  # logger + GCS bridge; the others connect here
+    if progress is not None:  # (QA: a dashboard --live or log record could not find the flight)
+        print(f"sil: Zenoh endpoint {ep} (e.g. geol1 dashboard --live --connect {ep})", file=sys.stderr, flush=True)
     ctl_name = controller or sc.section("onboard").get("controller", "l1")
     from geol1.protocols.shell import link_factory
 
@@ -828,6 +830,8 @@ def check_run(args: argparse.Namespace) -> None:
     if (args.lockstep or args.bus == "inproc") and args.rt_priority not in (0, RT_PRIORITY):
         print("sil: --rt-priority applies to real time only (lockstep loops poll: SCHED_FIFO would starve "
               "zenoh's threads); ignored", file=sys.stderr)
+    if args.gcs and args.bus == "inproc":
+        raise ValueError("--gcs needs --bus zenoh (the bridge is a session on the live bus)")
     if args.gcs:
         from geol1.protocols.gcs import check_target
 
@@ -896,8 +900,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             if args.bus == "inproc":
-                if args.gcs:
-                    print("sil: --gcs needs --bus zenoh (a live bus); ignored", file=sys.stderr)
                 old = signal.signal(signal.SIGINT, lambda *_: stop.set())
                 try:
                     res = run_inproc(args.scenario, controller=args.controller, link=args.link, seed=args.seed,

@@ -112,12 +112,13 @@ def test_a_second_process_of_a_vehicle_and_role_is_refused(tmp_path):
     first = ZenohBus("dupq", "onboard", zenoh_config(connect=[ep]), exclusive=True)
     try:
         p = subprocess.run([sys.executable, "-m", "geol1.tools.cli", "onboard", "--vehicle-id", "dupq",
-                            "--connect", ep, "--duration", "5", "--out", str(tmp_path)],
+                            "--connect", ep, "--duration", "5", "--out", str(tmp_path / "second")],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
         last = p.stderr.strip().splitlines()[-1]
         assert last.startswith("geol1 onboard: error: another onboard of vehicle 'dupq' is already running"), last
-        assert not (tmp_path / "onboard.mcap").exists()  # (it would have truncated the first one's log)
+        assert not (tmp_path / "second").exists()  # no log opened (it would have truncated the first
+        # one's in a shared --out), not even an empty directory (QA)
         with pytest.raises(ValueError, match="another onboard of vehicle 'dupq'"):
             ZenohBus("dupq", "onboard", zenoh_config(connect=[ep]), exclusive=True)
         ZenohBus("dupq2", "onboard", zenoh_config(connect=[ep]), exclusive=True).close()

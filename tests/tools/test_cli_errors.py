@@ -28,6 +28,7 @@ def _scenario(tmp_path, old, new):
     (["--duration", "nan"], "--duration"),
     (["--seed", "-1"], "--seed"),
     (["--gcs", "foo"], "--gcs"),  # (it used to hang with the hub session open)
+    (["--gcs", "udp:127.0.0.1:14550", "--bus", "inproc"], "--gcs needs --bus zenoh"),  # (it was ignored)
     (["--link", "nosuch"], "link.profile"),
     (["--controller", "pd", "--scenario", "/nonexistent/x.toml"], "no such config file"),
 ])
@@ -175,3 +176,19 @@ def test_zenoh_setup_errors_are_one_line(tmp_path, cmd, flags, named):
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith(f"geol1 {cmd[0]}: error: {named.format(**fill)}"), p.stderr
     assert not (tmp_path / "run" / f"{cmd[0]}.mcap").exists()  # refused before its log was opened
+
+
+def test_log_merge_and_recover_do_not_overwrite_another_log(tmp_path):
+    """QA: `geol1 log merge ... -o` replaced an unrelated run's complete flight.mcap silently."""
+    from geol1.protocols.mcap_log import McapLogger
+
+    src, other = tmp_path / "a.mcap", tmp_path / "other.mcap"
+    for p in (src, other):
+        log = McapLogger(p)
+        log.close()
+    before = other.read_bytes()
+    for verb, args in (("merge", [str(src)]), ("recover", [str(src)])):
+        r = geol1("log", verb, *args, "-o", str(other))
+        assert r.returncode == 1 and "exists" in r.stderr and "--force" in r.stderr and "Traceback" not in r.stderr
+        assert other.read_bytes() == before
+    assert geol1("log", "merge", str(src), "-o", str(other), "--force").returncode == 0

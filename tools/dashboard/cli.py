@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
@@ -134,9 +133,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"geol1 dashboard: port {args.port} is taken; serving on {port}", file=sys.stderr)
     url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '') else args.host}:{port}/"
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    from geol1.protocols.shell import stop_on_signals
+
+    stop = stop_on_signals()  # (lock-free: an Event's set() in a handler deadlocked on a second signal)
     # --serve-for counts from here: waiting for data and decoding are serving too (QA: it was
     # ignored while the page waited for a first sample, and the command never returned)
     end = None if args.serve_for is None else time.monotonic() + args.serve_for
