@@ -348,15 +348,19 @@ def test_headless_chromium_renders_plays_and_scrubs(served, flight, tmp_path):
         )
         dt_scrub = time.perf_counter() - t0
         t_rel = page.evaluate(PLAYHEAD_JS)[0]
-        want = [float(v) for v in ViewerTrack.of(flight).at(flight.t_start + t_rel)["p"]]
+        track = ViewerTrack.of(flight)
+        # the logged pose held at t (zero-order hold); the playhead's float time may sit on a sample
+        # boundary, so the sample either side of it counts too (seen once under load)
+        wants = [[float(v) for v in track.at(flight.t_start + t_rel + d)["p"]] for d in (0.0, -0.004, 0.004)]
+        want = wants[0]
         quad_js = (
             "() => { const m = window.__viserMutable, o = m.nodeRefFromName['/quad'].position;"
             " return [m.nodePoseData['/quad']?.position, [o.x, o.y, o.z]]; }"
         )
         try:  # the pose the client received, and the three.js object it moved
             page.wait_for_function(
-                f"(w) => ({quad_js})().every(p => p && p.every((v, i) => Math.abs(v - w[i]) < 1e-4))",
-                arg=want,
+                f"(ws) => ws.some(w => ({quad_js})().every(p => p && p.every((v, i) => Math.abs(v - w[i]) < 1e-4)))",
+                arg=wants,
                 timeout=10_000,
             )
         except Exception:
