@@ -16,7 +16,7 @@ import numpy as np
 
 Array = np.ndarray
 
-_EPS_SMALL = 1e-8  # below this rotation angle (rad) the series forms are used
+_EPS_SMALL = 1e-8  # below this squared rotation angle (rad^2; angle 1e-4 rad) the series forms are used
 
 
 def hat(x: Array) -> Array:

@@ -45,7 +45,10 @@ with damping ~0.002, so explicit Euler diverges at any practical step. Schemes (
   * "euler": explicit Euler of every controller state (kept only for the stability map).
   * "semi_implicit": `substeps` sub-steps of T/n; each updates Omega_hat, then R_hat with the new
     Omega_hat, then theta_hat from the *new* y (symplectic Euler on the stiff pair; stable while
-    (T/n) sqrt(Gamma/lam_m(J)) < 2, i.e. n >= 7 at T = 1 ms, Gamma = 1e6).
+    (T/n) omega < 2 with omega^2 = Gamma lam_max(J^-1 P P^T): n >= 7 at T = 1 ms, Gamma = 1e6
+    when R_hat = R (P = I, omega = sqrt(Gamma/lam_m(J))), but P = J Q J^-1 Q^T grows omega to
+    ~1.64e4 rad/s for the worst Q of this J, so n >= 9 (QA, spectral radius of the tick; the
+    default 10 holds).
   * "implicit" (default): one linearly-implicit (backward-Euler) update of the stiff pair with
     Q, P, e_R_tilde frozen at the tick's start:
         theta_hat+ = theta_hat + T Gamma y(Omega_hat+)
@@ -62,7 +65,7 @@ with damping ~0.002, so explicit Euler diverges at any practical step. Schemes (
     It damps the fast ~1e4 rad/s ringing of theta_hat numerically (the continuous law rings at
     damping ~0.002; theta_f, which drives M, is unaffected to within the C(s) bandwidth).
     Chosen as default by measurement: stable in every cell of the map, one 3x3 solve per tick
-    (semi_implicit needs >= 7 re-evaluations of the law at 1 kHz and loses stability beyond
+    (semi_implicit needs >= 9 re-evaluations of the law at 1 kHz and loses stability beyond
     that), the float tick costs ~18 us median here (`geol1 bench control`), and at T = 1 ms it
     follows the continuous semantics (Case I attitude run: |Psi_discrete - Psi_continuous| < 2e-2
     over the transient, tests/tools/test_simulate.py). "pwc" is stable everywhere too but leaves

@@ -1,10 +1,13 @@
 """The discrete schemes on the stiff Omega_hat-theta_hat loop: the linearised one-tick map.
 
-At the equilibrium R = R_hat = R_d (P = I), Omega = 0, the tick maps (Omega_hat, theta_hat) linearly
-(R_hat only moves at second order). Its spectral radius decides stability of the fast mode:
+At the equilibrium R = R_hat = R_d (P = I), Omega = 0, the tick maps (Omega_hat, theta_hat) linearly;
+this block is the stiff fast mode (R_hat moves at first order too, ~7e-6 per unit of Omega_hat
+per tick, but slowly: the QA's full 12-state map has one neutral mode, theta_hat = theta_f
+constant, and with the plant closed its radius is < 1 in every cell). The block's spectral
+radius decides stability of the fast mode:
 explicit Euler > 1 for any useful Gamma, the implicit scheme < 1 for every Gamma and tick
 (unconditional stability, the claim of l1's docstring), semi-implicit < 1 only while
-(T/n) omega < 2 with omega ~ sqrt(Gamma / lam(J))."""
+(T/n) omega < 2 with omega ~ sqrt(Gamma / lam(J)) at P = I (larger for R_hat != R: l1's docstring)."""
 
 from __future__ import annotations
 
