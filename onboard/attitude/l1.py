@@ -118,7 +118,7 @@ SCHEMES = ("implicit", "semi_implicit", "pwc", "euler")
 @dataclass(frozen=True)
 class L1Gains:
     """Geometric L1 gains (paper Sec. V unless marked). Units: k_R_* N m, k_Omega_tilde N m s/rad,
-    c N m s (Appendix C cross term), a rad/s, Gamma (N m)^2 s^-1 per unit y, theta_max N m."""
+    c N m s (Appendix C cross term), a rad/s, Gamma N m (theta_hat_dot = Gamma y with y in 1/s), theta_max N m."""
 
     k_R_hat: float = 2.0  # not in paper (k_R_hat not given): = k_R, see module docstring
     k_R_tilde: float = 2.0
