@@ -38,8 +38,12 @@ geol1.protocols.bus   (the Bus interface; in-process implementation)
     MsgSubscription: .poll() -> msg | None; .recv(timeout); .drain(); .stats; .last (Sample);
          .link_stats(time_usec) -> GEOL1_LINK_STATS message
 geol1.protocols.zenoh_bus
-    ZenohBus(vehicle, process, config: zenoh.Config | None = None, *, clock=None)
-    zenoh_config(*, mode="peer", listen=("tcp/127.0.0.1:0",), connect=(), file=None)
+    ZenohBus(vehicle, process, config: zenoh.Config | None = None, *, clock=None, exclusive=False)
+    zenoh_config(*, mode=None, listen=None, connect=None, file=None, multicast=False, lowlatency=False)
+        (None: not given; peer mode, listen default_listen(connect), the file's values otherwise)
+geol1.protocols.timesync   (pure)
+    TimeSync(window=16, max_rtt=0.25, pending=8): .request(t) -> ts1 ns; .reply(tc1, ts1, t) -> bool;
+        .to_local(t_remote) -> s | None; .offset, .rtt, .synced, .summary()
     add_arguments(parser) (--zenoh-config/--listen/--connect); config_from_args(args)
 geol1.protocols.link   (pure)
     LinkProfile(...); PROFILES {"ideal", "wifi", "wifi-congested", "roaming"}; get_profile(name | "f.toml:NAME")
