@@ -278,7 +278,8 @@ def test_bounded_zenoh_subscription_never_blocks_the_session(tmp_path):
         assert got[0].command == 400  # the other key still flows
         time.sleep(0.3)
         beats = [m.custom_mode for m in iter(hb.poll, None)]
-        assert 1 <= len(beats) <= 8 and beats[-1] == 399 and beats == sorted(beats)  # the newest, in order
+        assert beats and len(beats) <= 8  # at most the bound was kept ...
+        assert beats[-1] == 399 and beats == sorted(beats)  # ... the newest, in order
     finally:
         b.close()
         a.close()
