@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
+from geol1.protocols.keys import HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 from geol1.protocols.statustext import Joiner
 
 from geol1.config import from_dict, positive, require
@@ -380,7 +380,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
 
     from geol1.protocols.codec import SigningKey
-    from geol1.protocols.shell import close_process, end_code, link_factory, open_process, signing_key, watch_peer
+    from geol1.protocols.shell import (close_process, end_code, link_factory, open_process, refuse_time_mode_clash,
+                                       signing_key, watch_peer)
 
     from geol1.scenario import load_scenario
 
@@ -400,12 +401,8 @@ def run(args: argparse.Namespace) -> int:
             if time.monotonic() - last > 0.02:
                 node.startup_heartbeat()
                 last = time.monotonic()
-                if node.clash:
-                    print(f"ground: error: {node.clash}", file=sys.stderr, flush=True)
-                    for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
-                        time.sleep(0.05)
-                        node.startup_heartbeat()
-                    return 2
+                if node.clash:  # a peer in the other time mode
+                    return refuse_time_mode_clash("ground", node)
             if last - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
                 next_note = last
                 print(f"ground: waiting {last - t_wait0:.0f} s for the plant's first mocap frame "

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 from geol1.protocols.freshness import RESYNC, STALE, NewestGate
-from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
+from geol1.protocols.keys import HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 from geol1.protocols.statustext import chunks
 from geol1.protocols.timesync import TimeSync
 
@@ -1180,6 +1180,8 @@ def run(args: argparse.Namespace) -> int:
 
 def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
     """The process loop: start-up heartbeats until the plant ticks, then pump (busy-poll) to the end."""
+    from geol1.protocols.shell import refuse_time_mode_clash
+
     last_hb = 0.0
     t_wait0 = next_note = time.monotonic()
     while not stop.is_set() and node.pending is None and node.ticks == 0:
@@ -1187,12 +1189,8 @@ def run_loop(node: OnboardNode, duration: float, stop: threading.Event) -> int:
         if now - last_hb > 0.02:
             node.startup_heartbeat()
             last_hb = now
-            if node.clash:
-                print(f"onboard: error: {node.clash}", file=sys.stderr, flush=True)
-                for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
-                    time.sleep(0.05)
-                    node.startup_heartbeat()
-                return 2
+            if node.clash:  # a peer in the other time mode
+                return refuse_time_mode_clash("onboard", node)
         if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say so
             next_note = now
             print(f"onboard: waiting {now - t_wait0:.0f} s for the plant's first IMU frame "

@@ -168,6 +168,19 @@ class StopFlag:
         return self._set
 
 
+def refuse_time_mode_clash(process: str, node: Any) -> int:
+    """A peer runs the other time mode (`node.clash`, keys.mode_clash): say so, keep heartbeating
+    for CLASH_LINGER_S (peers still opening their sessions hear this process's mode too) and
+    return the exit code 2."""
+    from geol1.protocols.keys import CLASH_LINGER_S
+
+    print(f"{process}: error: {node.clash}", file=sys.stderr, flush=True)
+    for _ in range(int(CLASH_LINGER_S / 0.05)):
+        time.sleep(0.05)
+        node.startup_heartbeat()
+    return 2
+
+
 def stop_on_signals(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> StopFlag:
     """A `StopFlag` that SIGINT and SIGTERM set (from the main thread: Python's rule)."""
     stop = StopFlag()

@@ -41,7 +41,7 @@ from math import isfinite
 from typing import Any
 
 import numpy as np
-from geol1.protocols.keys import CLASH_LINGER_S, HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
+from geol1.protocols.keys import HB_BOUND, LOCKSTEP_BIT, PEER_BITS, mode_clash
 
 from geol1.config import arg_number, require
 from geol1.so3 import quat_from_entries
@@ -347,7 +347,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from geol1.protocols.shell import close_process, end_code, open_process, watch_peer
+    from geol1.protocols.shell import close_process, end_code, open_process, refuse_time_mode_clash, watch_peer
 
     from geol1.scenario import load_scenario
 
@@ -365,12 +365,8 @@ def run(args: argparse.Namespace) -> int:
             if now - last > 0.02:
                 node.startup_heartbeat()
                 last = now
-                if node.clash:
-                    print(f"plant: error: {node.clash}", file=sys.stderr, flush=True)
-                    for _ in range(int(CLASH_LINGER_S / 0.05)):  # (its peers hear this process's mode too)
-                        time.sleep(0.05)
-                        node.startup_heartbeat()
-                    return 2
+                if node.clash:  # a peer in the other time mode
+                    return refuse_time_mode_clash("plant", node)
             if now - next_note >= 5.0:  # a peer on another machine may not be reachable: say what is missing
                 next_note = now
                 print(f"plant: waiting {now - t_wait0:.0f} s for: " + "; ".join(missing), flush=True)

@@ -5,7 +5,6 @@ in-process bus; the test plays the sensors (IMU, mocap) at 1 kHz / 250 Hz."""
 
 from __future__ import annotations
 
-from geol1.frames import G
 from geol1.ground.node import GroundNode
 from geol1.ground.node import config_from_dict as ground_cfg
 from geol1.onboard.node import OnboardNode
@@ -17,10 +16,11 @@ from geol1.scenario import load_scenario
 
 KEY = SigningKey(bytes(range(32)))
 OTHER = SigningKey(bytes(range(1, 33)))
+HOVER = (1.0, 0.0, -1.5)  # m NED: the hover scenario's point
 KILL = dialect.MAVLink_command_long_message(1, 1, 400, 0, 0.0, 21196, 0, 0, 0, 0, 0)
 
 
-def _fly(onboard_key, ground_key, n=600, gcs_frames=()):
+def _fly(still, onboard_key, ground_key, n=600, gcs_frames=()):
     sc = load_scenario("hover")
     net = InProcNetwork(SimClock())
     onboard = OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(sc.section("onboard")), sc.vehicle,
@@ -28,14 +28,11 @@ def _fly(onboard_key, ground_key, n=600, gcs_frames=()):
     ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle,
                         lockstep=False, duration=60.0, key=ground_key)
     sensors, gcs = net.bus("quad0", "plant"), net.bus("quad0", "gcs")
-    codec = Codec(1, 200)
     for i in range(1, n):
         t = i * 1e-3
-        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
-            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        still.imu(sensors, i)
         if i % 4 == 0:
-            sensors.publish(sensors.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
-                i * 1000, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, -1.5, [0.0] * 21)), t)
+            still.mocap(sensors, HOVER, t, t)
         for at, frame in gcs_frames:
             if at == i:
                 gcs.publish(gcs.key("COMMAND_LONG"), frame, t)
@@ -44,31 +41,31 @@ def _fly(onboard_key, ground_key, n=600, gcs_frames=()):
     return onboard
 
 
-def test_signed_ground_flies_and_an_unsigned_kill_is_rejected():
+def test_signed_ground_flies_and_an_unsigned_kill_is_rejected(still):
     unsigned = Codec(255, 190).encode(KILL)
     wrong_key = Codec(255, 190, key=OTHER).encode(KILL)
-    ob = _fly(KEY, KEY, gcs_frames=[(300, unsigned), (320, wrong_key)])
+    ob = _fly(still, KEY, KEY, gcs_frames=[(300, unsigned), (320, wrong_key)])
     assert ob.core.sm.state.name == "FLYING"  # armed and took off on the signed command and setpoints
     rx = ob.summary()["gcs_command_rx"]
     assert rx["unsigned"] == 1 and rx["bad_signature"] == 1 and rx["delivered"] == 0
-    ob = _fly(KEY, KEY, gcs_frames=[(300, Codec(255, 190, key=KEY).encode(KILL))])
+    ob = _fly(still, KEY, KEY, gcs_frames=[(300, Codec(255, 190, key=KEY).encode(KILL))])
     assert ob.core.sm.state.name == "DISARMED"  # the same kill, signed, is obeyed
 
 
-def test_an_unsigned_ground_is_not_obeyed_by_a_signing_onboard():
-    ob = _fly(KEY, None)
+def test_an_unsigned_ground_is_not_obeyed_by_a_signing_onboard(still):
+    ob = _fly(still, KEY, None)
     assert ob.core.sm.state.name == "DISARMED"  # its arm command was refused
     s = ob.summary()
     assert s["command_rx"]["unsigned"] >= 1 and s["setpoint_rx"]["unsigned"] > 0
     assert s["setpoint_rx"]["delivered"] == 0
 
 
-def test_without_a_key_nothing_is_required():
-    ob = _fly(None, None, gcs_frames=[(300, Codec(255, 190).encode(KILL))])
+def test_without_a_key_nothing_is_required(still):
+    ob = _fly(still, None, None, gcs_frames=[(300, Codec(255, 190).encode(KILL))])
     assert ob.core.sm.state.name == "DISARMED"  # the kill (unsigned, no key configured) is obeyed
 
 
-def test_command_acks_are_addressed_to_the_commands_sender():
+def test_command_acks_are_addressed_to_the_commands_sender(still):
     """COMMAND_ACK carries the commanding system/component as its target (QA: 0/0, so a GCS
     bridge could not tell an ack to the ground's command from one to its own)."""
     acks = []
@@ -79,14 +76,11 @@ def test_command_acks_are_addressed_to_the_commands_sender():
     ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle, lockstep=False,
                         duration=60.0)
     sensors, gcs = net.bus("quad0", "plant"), net.bus("quad0", "gcs")
-    codec = Codec(1, 200)
     for i in range(1, 400):
         t = i * 1e-3
-        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
-            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        still.imu(sensors, i)
         if i % 4 == 0:
-            sensors.publish(sensors.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
-                i * 1000, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, -1.5, [0.0] * 21)), t)
+            still.mocap(sensors, HOVER, t, t)
         if i == 300:
             gcs.publish(gcs.key("COMMAND_LONG"), Codec(250, 7).encode(dialect.MAVLink_command_long_message(
                 1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)), t)  # LAND from a GCS at 250/7

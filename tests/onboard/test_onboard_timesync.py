@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import pytest
 
-from geol1.frames import G
 from geol1.ground.node import GroundNode
 from geol1.ground.node import config_from_dict as ground_cfg
 from geol1.onboard.node import OnboardNode
 from geol1.onboard.node import config_from_dict as onboard_cfg
-from geol1.protocols import mavlink_geol1 as dialect
 from geol1.protocols.bus import InProcNetwork, SimClock
 from geol1.protocols.codec import Codec
 from geol1.scenario import load_scenario
@@ -25,7 +23,7 @@ OFFSET = 37.2  # s: the ground's clock minus the onboard's
 LATENCY = 0.004  # s: mocap capture to publish
 
 
-def _fly(shared_clock: bool, n: int = 1500):
+def _fly(still, shared_clock: bool, n: int = 1500):
     sc = load_scenario("hover")
     net = InProcNetwork(SimClock())
     onboard = OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(sc.section("onboard")), sc.vehicle,
@@ -34,26 +32,23 @@ def _fly(shared_clock: bool, n: int = 1500):
     ground = GroundNode(net.bus("quad0", "ground"), ground_cfg(sc.section("ground")), sc.vehicle,
                         lockstep=False, duration=60.0)
     sensors = net.bus("quad0", "plant")
-    codec = Codec(1, 200)
     texts: list[str] = []
     net.tap("geol1/quad0/onboard/STATUSTEXT", lambda k, f, t: texts.append(Codec(9, 9).decode(f).text))
     x_up = sc.section("plant").get("initial", {}).get("position", [0.0, 0.0, 1.0])
     x = (float(x_up[0]), float(x_up[1]), -float(x_up[2]))
     for i in range(1, n):
         t = i * 1e-3  # the onboard's clock
-        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
-            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        still.imu(sensors, i)
         if i % 4 == 0:
             t_g = t + OFFSET
-            sensors.publish(sensors.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
-                int(round((t_g - LATENCY) * 1e6)), [1.0, 0.0, 0.0, 0.0], *x, [0.0] * 21)), t_g)
+            still.mocap(sensors, x, t_g - LATENCY, t_g)
         ground.pump()
         onboard.pump()
     return onboard, ground, texts, n * 1e-3
 
 
-def test_onboard_reads_the_grounds_stamps_on_its_own_clock():
-    onboard, ground, texts, t_end = _fly(shared_clock=False)
+def test_onboard_reads_the_grounds_stamps_on_its_own_clock(still):
+    onboard, ground, texts, t_end = _fly(still, shared_clock=False)
     sync, core = onboard.sync, onboard.core
     assert sync is not None and sync.synced and ground.timesync_replies >= 10
     # the in-process exchange has no transit delay: the ms tick is the round trip's resolution
@@ -66,14 +61,14 @@ def test_onboard_reads_the_grounds_stamps_on_its_own_clock():
     assert onboard.summary()["timesync"]["accepted"] == sync.n_accepted
 
 
-def test_sil_shares_the_plants_clock_and_exchanges_nothing():
-    onboard, ground, texts, t_end = _fly(shared_clock=True, n=600)
+def test_sil_shares_the_plants_clock_and_exchanges_nothing(still):
+    onboard, ground, texts, t_end = _fly(still, shared_clock=True, n=600)
     assert onboard.sync is None and ground.timesync_replies == 0
     assert onboard.core.mocap_t - t_end == pytest.approx(OFFSET - LATENCY, abs=0.01)  # taken as stamped
     assert "timesync" not in onboard.summary()
 
 
-def test_no_reply_is_warned_and_mocap_is_not_used():
+def test_no_reply_is_warned_and_mocap_is_not_used(still):
     sc = load_scenario("hover")
     net = InProcNetwork(SimClock())
     onboard = OnboardNode(net.bus("quad0", "onboard"), onboard_cfg(sc.section("onboard")), sc.vehicle,
@@ -82,14 +77,11 @@ def test_no_reply_is_warned_and_mocap_is_not_used():
     texts: list[str] = []
     net.tap("geol1/quad0/onboard/STATUSTEXT", lambda k, f, t: texts.append(Codec(9, 9).decode(f).text))
     sensors, ground = net.bus("quad0", "plant"), net.bus("quad0", "ground")  # a ground that never answers
-    codec = Codec(1, 200)
     for i in range(1, 3200):
         t = i * 1e-3
-        sensors.publish(sensors.key("HIL_SENSOR"), codec.encode(dialect.MAVLink_hil_sensor_message(
-            i * 1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 25.0, 0x3F, 0)), t)
+        still.imu(sensors, i)
         if i % 8 == 0:
-            ground.publish(ground.key("ATT_POS_MOCAP"), codec.encode(dialect.MAVLink_att_pos_mocap_message(
-                int(round((t + OFFSET) * 1e6)), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, -1.0, [0.0] * 21)), t + OFFSET)
+            still.mocap(ground, (0.0, 0.0, -1.0), t + OFFSET, t + OFFSET)
         onboard.pump()
     assert not onboard.sync.synced and onboard.mocap_unsynced == 399
     assert onboard.core.mocap_R is None

@@ -1,6 +1,7 @@
 """SIL flights: short lockstep runs per controller and scenario, determinism, inproc = zenoh,
 failsafes by fault injection through the link emulator, supervisor behaviour."""
 
+import contextlib
 import json
 import math
 import os
@@ -651,26 +652,44 @@ def test_progress_lines_give_the_rate_since_the_previous_line(tmp_path):
     assert dt / (dw + 0.1) - 0.01 <= float(m.group(1)) <= dt / max(dw - 0.1, 1e-3) + 0.01
 
 
+@contextlib.contextmanager
+def _by_hand(tmp_path, common, plant=("--progress",), out=True):
+    """plant (listening), onboard and ground started by hand, as on three machines (stdout and
+    stderr merged, own sessions); whatever still runs is killed on exit."""
+    from geol1.tools.sil import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs = {}
+    try:
+        for n, where in (("plant", ["--listen", ep, *plant]), ("onboard", ["--connect", ep]),
+                         ("ground", ["--connect", ep])):
+            logs = ["--out", str(tmp_path / n)] if out else []
+            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where, *logs],
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                        start_new_session=True)
+        yield procs
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def _until_line(proc, text, limit=90.0):
+    """Read `proc`'s output up to the first line holding `text` (or `limit` s)."""
+    t0 = time.monotonic()
+    for line in proc.stdout:
+        if text in line or time.monotonic() - t0 > limit:
+            return
+
+
 def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
     """Three processes started by hand (as on three machines): a SIGKILLed onboard ended the
     plant's lockstep nowhere (it waited for the actuator frame for ever at full CPU, silently);
     now the plant sees the onboard's liveliness token go, says so and exits 3, and the ground
     then sees the plant go and exits 3 too."""
-    from geol1.tools.sil import free_port
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--scenario", "hover", "--lockstep", "--duration", "120", "--seed", "1"]
-    procs = {}
-    try:
-        for n, where in (("plant", ["--listen", ep, "--progress"]), ("onboard", ["--connect", ep]),
-                         ("ground", ["--connect", ep])):
-            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where,
-                                         "--out", str(tmp_path / n)], stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
-        t0 = time.monotonic()
-        for line in procs["plant"].stdout:  # ticking: the onboard answers
-            if "t = 1" in line or time.monotonic() - t0 > 90:
-                break
+    with _by_hand(tmp_path, ["--scenario", "hover", "--lockstep", "--duration", "120", "--seed", "1"]) as procs:
+        _until_line(procs["plant"], "t = 1")  # ticking: the onboard answers
         procs["onboard"].kill()
         rc = {n: procs[n].wait(timeout=60) for n in ("plant", "ground")}
         out = procs["plant"].stdout.read()
@@ -678,11 +697,6 @@ def test_hand_started_lockstep_plant_ends_when_the_onboard_dies(tmp_path):
         assert rc["ground"] == 3
         assert "onboard liveliness lost" in procs["ground"].stdout.read()  # said as it happened (QA: silent)
         assert (tmp_path / "plant" / "plant.json").exists()  # its log and summary were finished
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
 
 
 def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
@@ -691,21 +705,8 @@ def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
     ground's liveliness only in real time). Now the onboard says the ground went away, ticks on
     without it (1 s of grace for frames still on the way), the setpoint failsafe holds, and both
     finish the run."""
-    from geol1.tools.sil import free_port
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--scenario", "hover", "--lockstep", "--duration", "15", "--seed", "1"]
-    procs = {}
-    try:
-        for n, where in (("plant", ["--listen", ep, "--progress"]), ("onboard", ["--connect", ep]),
-                         ("ground", ["--connect", ep])):
-            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where,
-                                         "--out", str(tmp_path / n)], stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
-        t0 = time.monotonic()
-        for line in procs["plant"].stdout:  # ticking (its first progress line, by sim or wall time)
-            if "plant: t = " in line or time.monotonic() - t0 > 90:
-                break
+    with _by_hand(tmp_path, ["--scenario", "hover", "--lockstep", "--duration", "15", "--seed", "1"]) as procs:
+        _until_line(procs["plant"], "plant: t = ")  # ticking (its first progress line, by sim or wall time)
         procs["ground"].kill()
         rc = {n: procs[n].wait(timeout=90) for n in ("plant", "onboard")}
         out = procs["onboard"].stdout.read()
@@ -713,37 +714,18 @@ def test_hand_started_lockstep_flies_on_when_the_ground_dies(tmp_path):
         assert "the ground went away" in out
         ob = json.loads((tmp_path / "onboard" / "onboard.json").read_text())
         assert any("FLYING -> FAILSAFE_HOLD" in e for e in ob["events"])
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
 
 
 def test_hand_started_processes_in_different_time_modes_are_named(tmp_path):
     """A --lockstep plant with real-time peers stopped at tick 3, silently, for ever (QA). Every
     HEARTBEAT now carries the sender's time mode: each process names the clash and exits 2."""
-    from geol1.tools.sil import free_port
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
     common = ["--scenario", "hover", "--duration", "4", "--seed", "1", "--no-log"]
-    procs = {}
-    try:
-        for n, where in (("plant", ["--listen", ep, "--lockstep"]), ("onboard", ["--connect", ep]),
-                         ("ground", ["--connect", ep])):
-            procs[n] = subprocess.Popen([sys.executable, "-m", "geol1.tools.cli", n, *common, *where],
-                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                        start_new_session=True)
+    with _by_hand(tmp_path, common, plant=("--lockstep",), out=False) as procs:
         outs = {n: p.communicate(timeout=60)[0] for n, p in procs.items()}
         assert {n: p.returncode for n, p in procs.items()} == {"plant": 2, "onboard": 2, "ground": 2}, outs
         assert "plant: error: the onboard runs in real time, this process --lockstep" in outs["plant"] or \
             "plant: error: the ground runs in real time, this process --lockstep" in outs["plant"]
         assert "onboard: error: the plant runs --lockstep (sim time), this process in real time" in outs["onboard"]
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
 
 
 def test_run_directories_are_fresh_and_a_reused_out_holds_only_the_new_run(tmp_path):
