@@ -43,7 +43,7 @@ def time_mode(lockstep: bool) -> str:
     return "--lockstep (sim time)" if lockstep else "in real time"
 
 
-CLASH_LINGER_S = 2.0  # a process that found a clash heartbeats this long before it exits, so its peers (still
+CLASH_LINGER_S = 5.0  # a process that found a clash heartbeats this long before it exits, so its peers (still
 # starting: opening a session takes ~1 s) hear it
 
 
