@@ -68,17 +68,22 @@ def truncated_run(run_dir: Path, dst_dir: Path, fraction: float = 0.6) -> tuple[
     """A copy of a run directory whose largest log was cut short (its writer was killed).
 
     Returns (the copy, the name of the cut file)."""
+    dst_dir, victim = _copy_run(run_dir, dst_dir)
+    truncated_copy(victim, dst_dir / victim.name, fraction)
+    return dst_dir, victim.name
+
+
+def _copy_run(run_dir: Path, dst_dir: Path) -> tuple[Path, Path]:
+    """Copy a run directory's files (not earlier recoveries) to `dst_dir`; returns (dst_dir, the
+    source run's largest log: the one the callers cut or damage)."""
     dst_dir = Path(dst_dir)
     dst_dir.mkdir(parents=True, exist_ok=True)
     logs = [f for f in Path(run_dir).glob("*.mcap") if not f.name.endswith(".recovered.mcap")]
     victim = max(logs, key=lambda f: f.stat().st_size)
     for f in Path(run_dir).iterdir():
         if f.is_file() and not f.name.endswith(".recovered.mcap"):
-            if f == victim:
-                truncated_copy(f, dst_dir / f.name, fraction)
-            else:
-                shutil.copy(f, dst_dir / f.name)
-    return dst_dir, victim.name
+            shutil.copy(f, dst_dir / f.name)
+    return dst_dir, victim
 
 
 def damaged_run(run_dir: Path, dst_dir: Path) -> tuple[Path, str, int]:
@@ -89,13 +94,7 @@ def damaged_run(run_dir: Path, dst_dir: Path) -> tuple[Path, str, int]:
     from geol1.protocols.mcap_log import _index_counts
     from mcap.reader import make_reader
 
-    dst_dir = Path(dst_dir)
-    dst_dir.mkdir(parents=True, exist_ok=True)
-    logs = [f for f in Path(run_dir).glob("*.mcap") if not f.name.endswith(".recovered.mcap")]
-    victim = max(logs, key=lambda f: f.stat().st_size)
-    for f in Path(run_dir).iterdir():
-        if f.is_file() and not f.name.endswith(".recovered.mcap"):
-            shutil.copy(f, dst_dir / f.name)
+    dst_dir, victim = _copy_run(run_dir, dst_dir)
     with open(victim, "rb") as fh:
         summary = make_reader(fh).get_summary()
         cis = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
